@@ -15,13 +15,16 @@ runner = CliRunner()
 
 
 def _plan(*args):
-    return runner.invoke(app, ["plan", *args])
+    """``topto plan`` for step-1 tests: one run on the plant unless the test asks for more."""
+    extra = [] if "--max-interactions" in args else ["--max-interactions", "1"]
+    return runner.invoke(app, ["plan", *args, *extra])
 
 
 @pytest.fixture(scope="module")
 def line_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "line"
-    result = _plan("--plant", "pinocchio", "--path", "line", "--learner", "dp", "--out", str(out), "--json")
+    result = _plan("--plant", "pinocchio", "--mismatch", "none", "--path", "line", "--learner", "dp",
+                   "--out", str(out), "--json")
     assert result.exit_code == 0, result.output
     return out, json.loads(result.stdout)
 
@@ -135,7 +138,12 @@ def test_bad_limits_and_grids(tmp_path):
 @pytest.mark.parametrize("args, fragment", [
     (["--learner-opt", "alpha=abc"], "alpha must be a number"),
     (["--learner-opt", "stall_guard=no"], "stall_guard must be true or false"),
-    (["--plant-opt", "payload=abc"], "payload must be a number in"),
+    (["--plant", "mujoco", "--plant-opt", "substeps=abc"], "substeps must be an integer"),
+    (["--plant", "mujoco", "--plant-opt", "tracking=perfect"], "tracking must be one of closed-loop, ideal"),
+    (["--plant-opt", "mismatch=none"], "'mismatch' is not a plant option: use --mismatch"),
+    (["--mismatch", "defualt"], "unknown mismatch profile 'defualt'"),
+    (["--marking", "papr"], "unknown marking 'papr'"),
+    (["--max-interactions", "0"], "max interactions must be an integer in [1, 100000]"),
     (["--plant-opt", "control_period=0.002"], "use --control-period"),
     (["--seed", "-1"], "seed must be an integer"),
     (["--control-period", "inf"], "control period must be between"),
@@ -285,4 +293,8 @@ def test_odd_waypoint_values_and_small_robots(tmp_path):
                    '<joint name="j" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/>'
                    '<limit lower="-3" upper="3" effort="10" velocity="1"/></joint></robot>')
     _one_line_error(_plan("--robot", str(one), "--acc-limit", "1"), "needs at least 6 joints")
-    _one_line_error(_plan("--plant-opt", "payload=1e308", "--learner", "dp"), "payload must be a number in [0, 1000]")
+    _one_line_error(_plan("--plant", "mujoco", "--plant-opt", "bandwidth_hz=1e308", "--learner", "dp"),
+                    "bandwidth_hz must be a number in (0, 200]")
+    bad_profile = tmp_path / "bad-mismatch.toml"
+    bad_profile.write_text("payload = -2\n")
+    _one_line_error(_plan("--mismatch", str(bad_profile), "--learner", "dp"), "payload must be a number in [0, 1000]")

@@ -8,7 +8,9 @@ from .hookspecs import hookimpl
 @hookimpl
 def register_plants(register):
     register("pinocchio", "topto.plants.pinocchio_plant:PinocchioPlant",
-             summary="inverse dynamics of the robot model (optionally perturbed)")
+             summary="exact inverse dynamics of the robot model with a mismatch profile")
+    register("mujoco", "topto.plants.mujoco_plant:MujocoPlant",
+             summary="MuJoCo simulation of the URDF, servo tracking at 1 kHz, mismatch profile")
 
 
 @hookimpl
@@ -31,6 +33,12 @@ def register_learners(register):
 def register_constraints(register):
     register("kinematic", "topto.constraints:KinematicConstraints",
              summary="joint velocity and acceleration limits (eqs. 8-13)")
+
+
+@hookimpl
+def register_markings(register):
+    register("paper", "topto.marking:PaperMarking",
+             summary="mark the state of every grid segment with a sample over a torque limit")
 
 
 @hookimpl

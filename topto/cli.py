@@ -66,22 +66,27 @@ def parse_options(items: List[str], what: str) -> dict:
 def plan(
     robot: Optional[str] = typer.Option(None, help="Robot name (topto6, iiwa, panda, …) or URDF file.  [default: topto6]"),
     path: Optional[str] = typer.Option(None, help="Path name (line, cosine, …) or a joint waypoint file (.csv/.json).  [default: line]"),
-    plant: Optional[str] = typer.Option(None, help="Plant that executes the trajectory.  [default: pinocchio]"),
+    plant: Optional[str] = typer.Option(None, help="Plant that executes the trajectory (pinocchio, mujoco, …).  [default: pinocchio]"),
+    mismatch: Optional[str] = typer.Option(None, help="Mismatch profile of a simulated plant (none, default, friction, payload) or a TOML file.  [default: default]"),
     learner: Optional[str] = typer.Option(None, help="Learner (topto-sarsa, sarsa, dp, …).  [default: topto-sarsa]"),
+    marking: Optional[str] = typer.Option(None, help="Marking strategy of step 2.  [default: paper]"),
+    max_interactions: Optional[int] = typer.Option(None, help="Most runs on the plant, the step-1 run included (1: step 1 only).  [default: 300]"),
     grid: Optional[str] = typer.Option(None, help="Phase grid NxM (default: the paper's for the path, else 350x500)."),
     seed: Optional[int] = typer.Option(None, help="Seed of every random stream.  [default: 0]"),
-    episodes: Optional[int] = typer.Option(None, help="Episode cap of the learner.  [default: 200000]"),
+    episodes: Optional[int] = typer.Option(None, help="Episode cap of the learner, per learning call.  [default: 200000]"),
     vel_limit: Optional[str] = typer.Option(None, help="Joint velocity limits [rad/s], comma-separated (default: URDF)."),
     acc_limit: Optional[str] = typer.Option(None, help="Joint acceleration limits [rad/s²] (default: the paper's)."),
-    torque_limit: Optional[str] = typer.Option(None, help="Torque limits [N·m] (default: the paper's / URDF)."),
+    torque_limit: Optional[str] = typer.Option(None, help="Torque limits [N·m], comma-separated (default: the paper's / URDF)."),
     control_period: Optional[float] = typer.Option(None, help="Control period [s].  [default: 0.001]"),
     learner_opt: List[str] = typer.Option([], "--learner-opt", help="Learner parameter KEY=VALUE (e.g. alpha=0.8)."),
-    plant_opt: List[str] = typer.Option([], "--plant-opt", help="Plant option KEY=VALUE (e.g. payload=1.0)."),
+    plant_opt: List[str] = typer.Option([], "--plant-opt", help="Plant option KEY=VALUE (e.g. tracking=ideal)."),
     config_file: Optional[str] = typer.Option(None, "--config", help="TOML file of these options (the command line wins)."),
     out_dir: Optional[str] = typer.Option(None, "--out", help="Run directory (default: runs/plan-<time>)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
 ):
-    """Learn the step-1 (kinematic) time-optimal trajectory and run it once on the plant."""
+    """Learn the kinematic time-optimal trajectory (step 1), then run it on the plant,
+    mark the states where measured torques exceed the limits and relearn until a run
+    has no violation (step 2)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from .config import load_config
@@ -98,7 +103,8 @@ def plan(
         "velocity": parse_floats(vel_limit, "--vel-limit"),
         "acceleration": parse_floats(acc_limit, "--acc-limit"),
         "torque": parse_floats(torque_limit, "--torque-limit"),
-        "control_period": control_period, "out": out_dir,
+        "control_period": control_period, "out": out_dir, "mismatch": mismatch,
+        "max_interactions": max_interactions, "marking": marking,
     }
     fields.update({k: v for k, v in given.items() if v is not None})
     for key, items, what in (("learner_options", learner_opt, "--learner-opt"),
@@ -107,6 +113,7 @@ def plan(
     config = PlanConfig(**fields)
     if config.episodes is not None and config.episodes < 1:
         raise ConfigError(f"--episodes must be ≥ 1, got {config.episodes}")
+    log = err if as_json else out       # --json keeps stdout for the JSON alone
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), console=err, transient=True,
                   disable=not err.is_terminal) as bar:
@@ -116,44 +123,79 @@ def plan(
             bar.update(task, completed=done, total=total, description=f"learning ({config.learner})")
 
         def stage(message):
-            bar.update(task, description=message)
+            bar.update(task, description=message, completed=0, total=None)
 
-        result = run_plan(config, progress=progress, stage=stage)
+        def interaction(record):
+            log.print(interaction_line(record, config.max_interactions), markup=False)
+
+        result = run_plan(config, progress=progress, stage=stage, on_interaction=interaction)
     if as_json:
         out.print(json.dumps(result.summary, indent=2), markup=False)
     else:
         print_summary(result.summary, result.run_dir)
 
 
+def interaction_line(record: dict, cap: int) -> str:
+    """One line per run on the plant, printed as it happens."""
+    ratio = record["max_torque_ratio"]
+    worst = max(range(len(ratio)), key=ratio.__getitem__)
+    learn = "step 1" if record["k"] == 0 else f"relearn {record['learn_s'] * 1e3:.1f} ms"
+    marked = f", marked {record['marked']}" if record["marked"] else ""
+    return (f"run {record['k']:>3}/{cap - 1}: T = {record['T']:.4f} s, {record['violations']} samples over "
+            f"a limit, max |τ|/τmax = {ratio[worst]:.3f} (joint {worst + 1}){marked} "
+            f"[{learn}, plant {record['plant_s'] * 1e3:.0f} ms]")
+
+
 def print_summary(summary: dict, run_dir: str) -> None:
-    """The step-1 summary table."""
+    """The final table: step 1, the loop's outcome, and the peaks per joint."""
     s1 = summary["step1"]
+    final = summary.get("final") or {}
+    runs = summary.get("interactions") or []
     head = Table(title=f"topto plan — {summary['robot']} / {summary['path']} / {summary['learner']} "
                        f"/ {summary['plant']}", show_header=False)
     head.add_column("what")
     head.add_column("value", justify="right")
-    head.add_row("trajectory time T", f"{s1['T']:.4f} s")
+    if summary.get("mismatch"):
+        head.add_row("mismatch profile", summary["mismatch"]["name"])
     head.add_row("grid", "x".join(map(str, summary["grid"])))
-    head.add_row("status", s1["status"] + (" (episode cap reached)" if s1["cap_hit"] else ""))
-    head.add_row("episodes", f"{s1['episodes']}")
-    head.add_row("learning time", f"{s1['learn_s']:.3f} s")
+    head.add_row("step 1: trajectory time T", f"{s1['T']:.4f} s")
+    head.add_row("step 1: status", s1["status"] + (" (episode cap reached)" if s1["cap_hit"] else ""))
+    head.add_row("step 1: episodes", f"{s1['episodes']}")
+    head.add_row("step 1: learning time", f"{s1['learn_s']:.3f} s")
     if s1["first_success_episode"] is not None:
-        head.add_row("first success", f"episode {s1['first_success_episode']} after {s1['first_success_s']:.3f} s")
+        head.add_row("step 1: first success", f"episode {s1['first_success_episode']} after {s1['first_success_s']:.3f} s")
     if s1.get("stall_resets"):
         head.add_row("start-state stall resets", str(s1["stall_resets"]))
+    if runs:
+        head.add_row("step 1: samples over a limit", str(runs[0]["violations"]))
+    if "T" in final:
+        head.add_row("final: status", final["status"])
+        head.add_row("final: trajectory time T", f"{final['T']:.4f} s ({(final['T_over_step1'] - 1) * 100:+.2f}% on step 1)")
+        head.add_row("final: runs on the plant", str(final["interactions"]))
+        head.add_row("final: samples over a limit", str(final["violations"]))
+        head.add_row("final: states marked", str(final["marked_states"]))
+        if final["relearns"]:
+            head.add_row("relearning, mean per run", f"{final['relearn_s'] / final['relearns'] * 1e3:.1f} ms")
+        head.add_row("plant time, all runs", f"{final['plant_s']:.2f} s")
     out.print(head)
     joints = Table(title="peaks per joint (fraction of the limit)")
-    for col in ("joint", "|q̇|/v", "|q̈|/a", "|τ|/τmax"):
+    for col in ("joint", "|q̇|/v", "|q̈|/a", "|τ|/τmax step 1", "|τ|/τmax final"):
         joints.add_column(col, justify="right")
-    tau = s1.get("execution", {}).get("peak_torque_ratio")
+    first = runs[0]["max_torque_ratio"] if runs else None
+    last = runs[-1]["max_torque_ratio"] if len(runs) > 1 else None
+
+    def cell(values, k):
+        if values is None:
+            return ""
+        return f"[red]{values[k]:.4g}[/red]" if values[k] > 1 else f"{values[k]:.3f}"
+
     for k, name in enumerate(summary["joint_names"]):
-        t = "" if tau is None else (f"[red]{tau[k]:.4g}[/red]" if tau[k] > 1 else f"{tau[k]:.3f}")
-        joints.add_row(name, f"{s1['peak_velocity_ratio'][k]:.3f}", f"{s1['peak_acceleration_ratio'][k]:.3f}", t)
+        joints.add_row(name, f"{s1['peak_velocity_ratio'][k]:.3f}", f"{s1['peak_acceleration_ratio'][k]:.3f}",
+                       cell(first, k), cell(last, k))
     out.print(joints)
-    ex = s1.get("execution")
-    if ex:
-        over = ", ".join(ex["exceeded_joints"]) or "none"
-        out.print(f"torque limits exceeded on the plant: {over} (max |τ|/τmax = {ex['max_torque_ratio']:.4g})")
+    if final.get("status") == "max-interactions":
+        out.print(f"the loop reached --max-interactions ({final['interactions']}) with "
+                  f"{final['violations']} samples still over a limit")
     out.print(f"run directory: {run_dir}", markup=False)
 
 

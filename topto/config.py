@@ -10,6 +10,9 @@ and plugin options as tables::
     seed = 3
     episodes = 300000
     control_period = 0.001      # [s]
+    plant = "mujoco"
+    mismatch = "default"        # or a profile file: "cell/arm-mismatch.toml"
+    max_interactions = 300
 
     [limits]                    # per joint, SI units
     acceleration = [50, 42, 70, 80, 80, 80]
@@ -19,7 +22,7 @@ and plugin options as tables::
     epsilon = 0.3
 
     [plant_options]
-    payload = 1.0               # [kg]
+    tracking = "ideal"
 
 Options given on the command line override the file.
 """
@@ -36,7 +39,8 @@ __all__ = ["load_config", "CONFIG_KEYS"]
 CONFIG_KEYS = {
     "robot": str, "path": str, "plant": str, "learner": str,
     "constraints": str, "grid": (str, list), "seed": int, "episodes": int,
-    "control_period": (int, float), "out": str,
+    "control_period": (int, float), "out": str, "mismatch": str, "max_interactions": int,
+    "marking": str,
 }
 TABLES = {"limits": ("velocity", "acceleration", "torque"), "learner_options": None,
           "plant_options": None}

@@ -17,6 +17,7 @@ __all__ = [
     "RobotError",
     "GridTooLargeError",
     "LearningError",
+    "PlantError",
     "BackendMissingError",
     "first_line",
     "read_text",
@@ -61,6 +62,10 @@ class GridTooLargeError(ToptoError, MemoryError):
 
 class LearningError(ToptoError, RuntimeError):
     """A learner that found no trajectory (infeasible problem, episode cap)."""
+
+
+class PlantError(ToptoError, RuntimeError):
+    """A plant that failed during an execution or returned an invalid measurement."""
 
 
 class BackendMissingError(ToptoError, ImportError):

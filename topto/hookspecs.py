@@ -14,11 +14,13 @@ The target is a ``"module:attribute"`` string, imported only when the name is
 used (so a missing backend breaks only its own entry), or the object itself.
 What each kind of target must be called with:
 
-- plant: ``factory(robot, *, control_period, seed, **options) -> Plant``
+- plant: ``factory(robot, *, control_period, seed, **options) -> Plant`` (simulated
+  plants also take ``mismatch``, ``torque_limit`` and ``velocity_limit``)
 - path: ``factory(robot, **options) -> Path``
 - learner: ``factory(**params) -> Learner`` (``seed`` and ``max_episodes`` are
   passed when the factory accepts them)
 - constraints: ``factory(path, *, velocity, acceleration, **options) -> ConstraintSet``
+- marking: ``factory(**options) -> MarkingStrategy`` (:mod:`topto.marking`)
 - robot: a :class:`topto.robots.RobotSpec` (``register(spec)``, or ``register(name, spec)``)
 """
 
@@ -51,6 +53,11 @@ def register_learners(register):
 @hookspec
 def register_constraints(register):
     """Register constraint sets: ``register(name, target, summary="")``."""
+
+
+@hookspec
+def register_markings(register):
+    """Register marking strategies of step 2: ``register(name, target, summary="")``."""
 
 
 @hookspec

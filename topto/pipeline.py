@@ -1,9 +1,15 @@
-"""The two-step method as a Python API; the CLI only calls it.
+"""The two-step method as a Python API (DESIGN.md §2); the CLI only calls it.
 
-Step 1 (this module, :func:`plan`): learn the kinematic time-optimal trajectory
-on the grid, check it at every control sample, execute it once on the plant
-and report the peak |τ| / limit per joint. (Step 2, the interaction loop,
-builds on the same pieces.)
+:func:`plan` runs both steps:
+
+1. learn the kinematic time-optimal trajectory on the grid (no dynamic model);
+2. the interaction loop: check the trajectory at the plant's control period,
+   execute it, map every measured sample to its grid segment, mark states where
+   a measured torque exceeds its limit, relearn from the learner's saved state,
+   and repeat until a run has no violation or ``max_interactions`` runs were made.
+
+Every run is written to the run directory as soon as it is measured, and
+``summary.json`` is rewritten after each one, so what was measured is never lost.
 """
 
 from __future__ import annotations
@@ -17,20 +23,26 @@ from typing import Callable
 import numpy as np
 
 from . import __version__
-from .errors import ConfigError, ToptoError, first_line
+from .errors import ConfigError, LearningError, PlantError, ToptoError, first_line
+from .marking import find_violations
 from .constraints import validate_limits
 from .problem import build_problem, check_grid_fits
 from .rundir import new_run_dir, write_csv, write_json
 from .safety import SafetyError, check_before_execution
 
-__all__ = ["PlanConfig", "PlanResult", "plan", "resolve_limits", "kinematic_peaks", "SafetyError",
-           "SUMMARY_SCHEMA"]
+__all__ = ["PlanConfig", "PlanResult", "Interaction", "plan", "resolve_limits", "kinematic_peaks",
+           "SafetyError", "SUMMARY_SCHEMA", "DEFAULT_MISMATCH"]
 
-SUMMARY_SCHEMA = 1
+SUMMARY_SCHEMA = 2
+#: Mismatch profile given to plants that take one when --mismatch is not set.
+DEFAULT_MISMATCH = "default"
+#: Default cap on plant runs (the paper needed 55 on the line).
+DEFAULT_MAX_INTERACTIONS = 300
 #: Accepted control periods [s]: 10 µs (fast drives) to 100 ms.
 MIN_CONTROL_PERIOD, MAX_CONTROL_PERIOD = 1e-5, 0.1
 #: Plant arguments set by topto itself, not by --plant-opt.
-RESERVED_PLANT_OPTIONS = ("robot", "control_period", "seed")
+RESERVED_PLANT_OPTIONS = ("robot", "control_period", "seed", "mismatch", "torque_limit",
+                          "velocity_limit")
 #: Longest trajectory, in control samples, that topto samples and sends (~28 h at 1 ms).
 MAX_SAMPLES = 10 ** 8
 
@@ -59,11 +71,63 @@ class PlanConfig:
     learner_options: dict = field(default_factory=dict)
     plant_options: dict = field(default_factory=dict)
     out: str | None = None
+    #: Mismatch profile (name or TOML file) for plants that take one; None: ``default``.
+    mismatch: str | None = None
+    #: Most runs on the plant, the step-1 run included (1: step 1 only).
+    max_interactions: int = DEFAULT_MAX_INTERACTIONS
+    #: Marking strategy of step 2.
+    marking: str = "paper"
+
+
+@dataclass
+class Interaction:
+    """One run on the plant: the trajectory, what was measured, and what it marked.
+
+    Attributes:
+        k: Run number (0: the step-1 trajectory).
+        learn: The learning result the trajectory came from.
+        trajectory: The executed trajectory.
+        measurement: What the plant measured.
+        violations: The measurement mapped to the grid.
+        marked: States this run marked (boolean ``(N, M)``), empty if none.
+        plant_s: Wall time of the execution [s].
+    """
+
+    k: int
+    learn: object
+    trajectory: object
+    measurement: object
+    violations: object
+    marked: np.ndarray
+    plant_s: float
+
+    def record(self) -> dict:
+        """The run's entry in ``summary.json``'s ``interactions``."""
+        info = self.measurement.info
+        return {
+            "k": self.k,
+            "T": self.learn.T,
+            "violations": self.violations.count,
+            "violating_segments": int(self.violations.segments.size),
+            "max_torque_ratio": self.violations.peak_ratio.tolist(),
+            "marked": int(np.count_nonzero(self.marked)),
+            "learn_s": self.learn.learn_s,
+            "episodes": self.learn.episodes,
+            "learn_status": self.learn.status,
+            "plant_s": self.plant_s,
+            "samples": int(self.measurement.t.size),
+            "tracking_error_max": info.get("tracking_error_max"),
+            "tracking_error_rms": info.get("tracking_error_rms"),
+        }
 
 
 @dataclass
 class PlanResult:
-    """What :func:`plan` produced (the summary is what ``summary.json`` holds)."""
+    """What :func:`plan` produced (the summary is what ``summary.json`` holds).
+
+    ``learn``, ``trajectory``, ``sample`` and ``measurement`` are step 1's;
+    ``interactions`` holds every run, the last one being the final trajectory's.
+    """
 
     config: PlanConfig
     summary: dict
@@ -75,6 +139,12 @@ class PlanResult:
     trajectory: object
     sample: object
     measurement: object
+    interactions: list = field(default_factory=list)
+
+    @property
+    def final(self) -> Interaction | None:
+        """The last run (None if nothing was executed)."""
+        return self.interactions[-1] if self.interactions else None
 
 
 def resolve_limits(robot, velocity=None, acceleration=None, torque=None) -> dict[str, np.ndarray]:
@@ -137,10 +207,6 @@ def _prepare_out(out: str | None) -> str:
     return out
 
 
-class PlantError(ToptoError):
-    """A plant that failed to execute or returned an invalid measurement."""
-
-
 def _create(factory, kind: str, name: str, registry, *args, **kwargs):
     """Call a registered factory; a plugin's bad target or bad arguments become one line."""
     entry = registry.entry(kind, name)
@@ -199,31 +265,48 @@ def _options(factory, options: dict, what: str, name: str):
 
 
 def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], None] | None = None,
-         stage: Callable[[str], None] | None = None) -> PlanResult:
-    """Run step 1 and write the run directory.
+         stage: Callable[[str], None] | None = None,
+         on_interaction: Callable[[dict], None] | None = None) -> PlanResult:
+    """Run both steps and write the run directory.
 
     Args:
         config: What to run.
         registry: Plugin registry (default: the installed plugins).
         progress: ``progress(episodes_done, episode_cap)`` while learning.
         stage: ``stage(message)`` as each stage starts.
+        on_interaction: ``on_interaction(record)`` after each run, with its
+            ``summary.json`` entry.
+
+    Raises:
+        PlantError, LearningError, SafetyError: the loop stopped; the runs made so
+            far are on disk and ``summary.json`` says why it stopped.
     """
     from .plugins import get_registry
     from .robot import load_robot
 
     say = stage or (lambda msg: None)
     reg = registry or get_registry()
-    # Resolve every name before any work, so typos fail at once.
+    # Resolve every name and check every number before any work, so typos fail at once.
     path_name, path_file = _path_name_and_file(config, reg)
     path_factory = reg.get("path", path_name)
     learner_factory = reg.get("learner", config.learner)
     constraints_factory = reg.get("constraints", config.constraints)
     plant_factory = reg.get("plant", config.plant)
+    marking = _create(reg.get("marking", config.marking), "marking", config.marking, reg)
     _options(learner_factory, config.learner_options, "learner", config.learner)
     _options(plant_factory, config.plant_options, "plant", config.plant)
     for key in RESERVED_PLANT_OPTIONS:
         if key in config.plant_options:
             raise ConfigError(f"'{key}' is not a plant option: use --{key.replace('_', '-')}")
+    takes = _keywords(plant_factory)
+    takes_mismatch = takes is None or "mismatch" in takes
+    if config.mismatch is not None and not takes_mismatch:
+        raise ConfigError(f"plant '{config.plant}' takes no mismatch profile (it is not simulated)")
+    profile = None
+    if takes_mismatch:
+        from .mismatch import load_profile
+
+        profile = load_profile(DEFAULT_MISMATCH if config.mismatch is None else config.mismatch)
     if config.grid is not None:
         check_grid_fits(*config.grid)
     if isinstance(config.seed, bool) or not isinstance(config.seed, int) or not 0 <= config.seed < 2 ** 63:
@@ -232,6 +315,9 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     if not isinstance(period, (int, float)) or not (MIN_CONTROL_PERIOD <= period <= MAX_CONTROL_PERIOD):
         raise ConfigError(f"control period must be between {MIN_CONTROL_PERIOD:g} and "
                           f"{MAX_CONTROL_PERIOD:g} s, got {period!r}")
+    runs = config.max_interactions
+    if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 100_000:
+        raise ConfigError(f"max interactions must be an integer in [1, 100000], got {runs!r}")
     out = _prepare_out(config.out)
 
     say(f"loading robot {config.robot}")
@@ -277,8 +363,11 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         "path_file": os.path.abspath(path_file) if path_file else None,   # joint paths
         "plant": config.plant,
         "plant_options": dict(config.plant_options),
+        "mismatch": profile.to_dict() if profile is not None else None,
         "learner": config.learner,
         "learner_params": learner.params(),
+        "marking": {"name": config.marking, **marking.params()},
+        "max_interactions": runs,
         "constraints": config.constraints,
         "grid": [problem.grid.n, problem.grid.m],
         "sd_max": float(problem.grid.sd[-1]),
@@ -301,48 +390,178 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
             "peak_velocity_ratio": peaks["velocity"].tolist(),
             "peak_acceleration_ratio": peaks["acceleration"].tolist(),
         },
+        "interactions": [],
+        "final": None,
     }
-    _write_step1(out, summary, problem, path, sample, robot.joint_names)
+    _write_step1(out, summary, problem, path, sample, robot)
 
-    say(f"executing on plant {config.plant}")
+    say(f"opening plant {config.plant}")
     plant_kwargs = dict(config.plant_options)
+    if profile is not None:
+        plant_kwargs["mismatch"] = profile
     with _create(plant_factory, "plant", config.plant, reg, robot=robot,
-                 control_period=config.control_period, seed=config.seed, **plant_kwargs) as plant:
+                 control_period=config.control_period, seed=config.seed,
+                 torque_limit=limits["torque"], velocity_limit=limits["velocity"],
+                 **plant_kwargs) as plant:
+        summary["plant_info"] = plant.describe()
+        summary["plant_model_files"] = [os.path.basename(f) for f in plant.save_model(out)]
+        loop = _Loop(out, summary, robot, limits, plant, config.plant, marking, on_interaction)
+        interactions = loop.run(problem, learner, learned, path, trajectory, sample, runs, say,
+                                progress)
+    first = interactions[0]
+    return PlanResult(config, summary, out, robot, path, loop.problem, learned, trajectory, sample,
+                      first.measurement, interactions)
+
+
+class _Loop:
+    """Step 2: run, measure, mark, relearn — each run written as soon as it is measured."""
+
+    def __init__(self, out, summary, robot, limits, plant, plant_name, marking, on_interaction):
+        self.out, self.summary, self.robot, self.limits = out, summary, robot, limits
+        self.plant, self.plant_name, self.marking = plant, plant_name, marking
+        self.on_interaction = on_interaction or (lambda record: None)
+        self.problem = None
+
+    def run(self, problem, learner, learned, path, trajectory, sample, runs, say, progress):
+        self.problem = problem
+        interactions: list[Interaction] = []
+        k = 0
+        while True:
+            say(f"run {k} on plant {self.plant_name}")
+            measurement, plant_s = self._execute(k, trajectory, sample)
+            violations = find_violations(trajectory, measurement, self.limits["torque"])
+            done = violations.count == 0
+            last = done or k + 1 >= runs
+            marks = (np.zeros(self.problem.grid.shape, bool) if last
+                     else self.marking.mark(self.problem, learned.path, violations) & ~self.problem.marked)
+            step = Interaction(k, learned, trajectory, measurement, violations, marks, plant_s)
+            interactions.append(step)
+            self._record(step, trajectory, sample, measurement)
+            if last:
+                self._finish(step, "violation-free" if done else "max-interactions")
+                return interactions
+            if not marks.any():
+                self._finish(step, "marking-stuck")
+                raise LearningError(f"run {k} exceeded the torque limits but marking '{self.marking.name}' "
+                                    f"marked no new state (run directory {self.out})")
+            self.problem = self.problem.with_marked(marks)
+            say(f"relearning after run {k} ({int(marks.sum())} states marked)")
+            try:
+                learned = learner.learn(self.problem, state=learned.state, progress=progress)
+            except ToptoError as exc:
+                self._finish(step, "relearn-failed", str(exc))
+                raise LearningError(f"relearning after run {k}: {exc} (run directory {self.out})") from None
+            trajectory = learned.trajectory(self.problem, path)
+            _check_sample_count(trajectory, self.robot.dof, self.plant.control_period)
+            sample = trajectory.sample(self.summary["control_period"])
+            k += 1
+
+    def _execute(self, k, trajectory, sample):
         # Never send a trajectory over a kinematic limit (DESIGN.md §1): checked at
         # the period the plant itself samples it, and never coarser than 1 ms.
-        gate_period = min(plant.control_period, 1e-3)
-        gate_sample = sample if gate_period == config.control_period else trajectory.sample(gate_period)
+        gate_period = min(self.plant.control_period, 1e-3)
+        gate = sample if gate_period == self.summary["control_period"] else trajectory.sample(gate_period)
         try:
-            check_before_execution(gate_sample, robot, limits)
+            check_before_execution(gate, self.robot, self.limits)
         except SafetyError as exc:
-            summary["step1"]["execution"] = {"executed": False, "refused": str(exc)}
-            write_json(os.path.join(out, "summary.json"), summary)
-            raise SafetyError(f"{exc} (run directory {out})") from None
+            if k == 0:
+                self.summary["step1"]["execution"] = {"executed": False, "refused": str(exc)}
+            self._stop(f"run {k} refused: {exc}", "refused")
+            raise SafetyError(f"{exc} (run directory {self.out})") from None
+        t0 = time.perf_counter()
         try:
-            measurement = plant.execute(trajectory)
-        except (ValueError, ArithmeticError) as exc:
-            raise PlantError(f"plant '{config.plant}' failed: {first_line(exc)}") from None
-        plant_info = plant.describe()
-    ratio = measurement.peak_ratio(limits["torque"])
-    summary["step1"]["execution"] = {
-        "executed": True,
-        "plant": plant_info,
-        "samples": int(measurement.t.size),
-        "peak_torque_ratio": ratio.tolist(),
-        "max_torque_ratio": float(ratio.max()),
-        "exceeded_joints": [robot.joint_names[k] for k in np.flatnonzero(ratio > 1.0)],
-    }
-    write_csv(os.path.join(out, "measurement_step1.csv"),
-              [("t", measurement.t), ("q", measurement.q), ("tau", measurement.tau)], robot.joint_names)
-    write_json(os.path.join(out, "summary.json"), summary)
-    return PlanResult(config, summary, out, robot, path, problem, learned, trajectory, sample, measurement)
+            measurement = self.plant.execute(trajectory)
+        except ToptoError as exc:
+            self._stop(f"run {k}: {exc}", "plant-failed")
+            raise PlantError(f"run {k} on plant '{self.plant_name}' failed: {exc} "
+                             f"(run directory {self.out})") from None
+        except (ValueError, ArithmeticError, RuntimeError) as exc:
+            self._stop(f"run {k}: {first_line(exc)}", "plant-failed")
+            raise PlantError(f"run {k} on plant '{self.plant_name}' failed: {first_line(exc)} "
+                             f"(run directory {self.out})") from None
+        plant_s = time.perf_counter() - t0
+        problem = _measurement_problem(measurement, trajectory, self.robot.dof)
+        if problem:
+            self._stop(f"run {k}: {problem}", "plant-failed")
+            raise PlantError(f"run {k} on plant '{self.plant_name}': {problem} (run directory {self.out})")
+        return measurement, plant_s
+
+    def _record(self, step: Interaction, trajectory, sample, measurement):
+        folder = os.path.join(self.out, "interactions", f"{step.k:03d}")
+        names = self.robot.joint_names
+        write_csv(os.path.join(folder, "trajectory.csv"),
+                  [("t", sample.t), ("s", sample.s), ("sd", sample.sd), ("sdd", sample.sdd),
+                   ("q", sample.q), ("qd", sample.qd), ("qdd", sample.qdd)], names)
+        reference = trajectory.at(measurement.t)
+        write_csv(os.path.join(folder, "measurement.csv"),
+                  [("t", measurement.t), ("segment", reference.segment), ("q", measurement.q),
+                   ("tau", measurement.tau), ("error", reference.q - measurement.q)], names)
+        i, j = np.nonzero(step.marked)
+        g = self.problem.grid
+        write_csv(os.path.join(folder, "marked.csv"),
+                  [("i", i), ("j", j), ("s", g.s[i]), ("sd", g.sd[j])], names)
+        record = step.record()
+        self.summary["interactions"].append(record)
+        if step.k == 0:
+            ratio = step.violations.peak_ratio
+            self.summary["step1"]["execution"] = {
+                "executed": True,
+                "plant": self.summary.get("plant_info"),
+                "samples": int(measurement.t.size),
+                "peak_torque_ratio": ratio.tolist(),
+                "max_torque_ratio": float(ratio.max()),
+                "exceeded_joints": [names[j] for j in np.flatnonzero(ratio > 1.0)],
+            }
+            write_csv(os.path.join(self.out, "measurement_step1.csv"),
+                      [("t", measurement.t), ("q", measurement.q), ("tau", measurement.tau)], names)
+        write_json(os.path.join(self.out, "summary.json"), self.summary)
+        self.on_interaction(record)
+
+    def _finish(self, step: Interaction, status: str, error: str | None = None):
+        step1_T = self.summary["step1"]["T"]
+        learn_s = sum(r["learn_s"] for r in self.summary["interactions"][1:])
+        self.summary["final"] = {
+            "status": status,
+            "T": step.learn.T,
+            "T_over_step1": step.learn.T / step1_T,
+            "interactions": step.k + 1,
+            "relearns": step.k,
+            "violations": step.violations.count,
+            "max_torque_ratio": step.violations.peak_ratio.tolist(),
+            "marked_states": int(np.count_nonzero(self.problem.marked | step.marked)),
+            "relearn_s": learn_s,
+            "plant_s": sum(r["plant_s"] for r in self.summary["interactions"]),
+            "error": error,
+        }
+        write_json(os.path.join(self.out, "summary.json"), self.summary)
+
+    def _stop(self, error: str, status: str):
+        """Record why the loop stopped before a measurement (the earlier runs stay)."""
+        self.summary["final"] = {"status": status, "error": error,
+                                 "interactions": len(self.summary["interactions"])}
+        write_json(os.path.join(self.out, "summary.json"), self.summary)
 
 
-def _write_step1(out, summary, problem, path, sample, joint_names):
+def _measurement_problem(measurement, trajectory, dof: int) -> str | None:
+    """What is wrong with a plant's measurement, or None (finiteness is checked by Measurement)."""
+    if measurement.dof != dof:
+        return f"measured {measurement.dof} joints, the robot has {dof}"
+    if measurement.t[0] < -1e-9 or measurement.t[-1] < trajectory.duration - 0.5 * (
+            measurement.t[-1] - measurement.t[0]) / max(measurement.t.size - 1, 1) - 1e-9:
+        return (f"the measurement covers t = {measurement.t[0]:.4g}…{measurement.t[-1]:.4g} s, "
+                f"the trajectory lasts {trajectory.duration:.4g} s")
+    return None
+
+
+def _write_step1(out, summary, problem, path, sample, robot):
+    from .rundir import atomic_write
+
+    joint_names = robot.joint_names
     q, dq, ddq = path.derivatives(problem.grid.s)
     write_csv(os.path.join(out, "path.csv"),
               [("s", problem.grid.s), ("q", q), ("dq", dq), ("ddq", ddq)], joint_names)
     write_csv(os.path.join(out, "trajectory.csv"),
               [("t", sample.t), ("s", sample.s), ("sd", sample.sd), ("sdd", sample.sdd),
                ("q", sample.q), ("qd", sample.qd), ("qdd", sample.qdd)], joint_names)
+    atomic_write(os.path.join(out, "robot.urdf"), robot.urdf_xml)
     write_json(os.path.join(out, "summary.json"), summary)

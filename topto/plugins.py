@@ -29,6 +29,7 @@ KINDS = {
     "path": "register_paths",
     "learner": "register_learners",
     "constraints": "register_constraints",
+    "marking": "register_markings",
     "robot": "register_robots",
 }
 
@@ -38,7 +39,7 @@ class Entry:
     """One registered name.
 
     Attributes:
-        kind: ``plant``, ``path``, ``learner``, ``constraints`` or ``robot``.
+        kind: ``plant``, ``path``, ``learner``, ``constraints``, ``marking`` or ``robot``.
         name: The name users type.
         target: ``"module:attribute"`` (imported on first use) or the object.
         plugin: Name of the plugin that registered it.

@@ -117,11 +117,24 @@ class Trajectory:
         """
         if not (dt > 0 and np.isfinite(dt)):
             raise ValueError(f"control period must be > 0, got {dt}")
+        count = int(np.ceil(self.duration / dt - 1e-9)) + 1
+        return self.at(np.arange(count) * dt)
+
+    def segment_at(self, t) -> np.ndarray:
+        """Grid segment in which the trajectory is at each time ``t`` [s], shape ``(K,)``.
+
+        Times before 0 map to the first segment, times at or after T to the last.
+        """
+        knots = self.knot_times
+        return np.clip(np.searchsorted(knots, np.asarray(t, dtype=float), side="right") - 1,
+                       0, self.s.size - 2)
+
+    def at(self, t) -> TrajectorySample:
+        """The trajectory at the increasing times ``t`` [s] (any spacing; after T: at rest at the end)."""
+        t = np.asarray(t, dtype=float)
         knots = self.knot_times
         total = knots[-1]
-        count = int(np.ceil(total / dt - 1e-9)) + 1
-        t = np.arange(count) * dt
-        seg = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, self.s.size - 2)
+        seg = self.segment_at(t)
         tau = np.clip(t - knots[seg], 0.0, None)
         sdd_seg = self.segment_sdd[seg]
         sd0 = self.sd[seg]

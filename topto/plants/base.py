@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import abc
 
+import numpy as np
+
+from ..errors import ConfigError
 from ..measurement import Measurement
+from ..mismatch import Perturbation, load_profile
 from ..trajectory import Trajectory
 
-__all__ = ["Plant"]
+__all__ = ["Plant", "realise_mismatch", "check_period_and_seed"]
 
 
 class Plant(abc.ABC):
@@ -15,6 +19,11 @@ class Plant(abc.ABC):
 
     Implementations set ``name`` and ``control_period`` and implement
     :meth:`execute`. Plants are context managers; :meth:`close` is idempotent.
+
+    topto creates a plant as ``factory(robot=…, control_period=…, seed=…, …)``
+    and passes only the keywords the factory accepts; simulated plants also take
+    ``mismatch`` (a profile name, file or :class:`~topto.mismatch.MismatchProfile`)
+    and ``torque_limit`` / ``velocity_limit`` (per joint, to realise relative profiles).
     """
 
     #: Registry name.
@@ -33,9 +42,39 @@ class Plant(abc.ABC):
         """JSON-ready description for ``summary.json``."""
         return {"name": self.name, "control_period": self.control_period}
 
+    def save_model(self, directory: str) -> list[str]:
+        """Write the model exactly as the plant simulates it into ``directory``; return the files.
+
+        Real plants have nothing to write and return ``[]``.
+        """
+        return []
+
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+def realise_mismatch(mismatch, robot, torque_limit=None, velocity_limit=None) -> Perturbation:
+    """A profile (name, file, object or None) realised for ``robot``.
+
+    Relative profile values are taken against ``torque_limit`` / ``velocity_limit``
+    (default: the URDF's effort and velocity limits).
+    """
+    profile = load_profile(mismatch)
+    tau = robot.effort if torque_limit is None else np.asarray(torque_limit, dtype=float)
+    vel = robot.velocity if velocity_limit is None else np.asarray(velocity_limit, dtype=float)
+    return profile.realise(robot.armature, tau, vel)
+
+
+def check_period_and_seed(plant: str, control_period, seed) -> tuple[float, int]:
+    """Validated control period [s] and seed, or a one-line ConfigError naming the plant."""
+    number = isinstance(control_period, (int, float)) and not isinstance(control_period, bool)
+    if not number or not np.isfinite(control_period) or not 0 < control_period <= 1.0:
+        raise ConfigError(f"{plant} plant: control_period must be a number in (0, 1] s, "
+                          f"got {control_period!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"{plant} plant: seed must be an integer ≥ 0, got {seed!r}")
+    return float(control_period), int(seed)

@@ -1,9 +1,9 @@
-"""``pinocchio``: a plant that "measures" the inverse dynamics of the robot model.
+"""``pinocchio``: a plant that "measures" the exact inverse dynamics of a perturbed model.
 
-With no perturbation it returns the nominal model's torques, the reference the
-simulated plants are compared against. A perturbation (link-mass scale, a
-payload at the tool frame, seeded torque noise) gives a model–plant mismatch
-without a simulator.
+With the ``none`` profile it returns the nominal model's torques, the reference
+the simulators are compared against. With a mismatch profile it is the
+model-free counterpart of a perfect servo: the torques the perturbed arm needs to
+follow the reference exactly, plus friction and the torque sensor's bias and noise.
 """
 
 from __future__ import annotations
@@ -14,58 +14,61 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..measurement import Measurement
+from ..mismatch import PAYLOAD_RADIUS, Perturbation
 from ..robot import inverse_dynamics
 from ..trajectory import Trajectory
-from .base import Plant
+from .base import Plant, check_period_and_seed, realise_mismatch
 
-__all__ = ["PinocchioPlant"]
+__all__ = ["PinocchioPlant", "perturbed_model"]
+
+
+def perturbed_model(robot, perturbation: Perturbation):
+    """A copy of the robot's Pinocchio model with the perturbation's inertial changes.
+
+    Each joint's body (everything rigidly attached to it) has its mass scaled by
+    ``mass_scale`` and its rotational inertia about its centre of mass by
+    ``inertia_scale``; the payload is a solid sphere at the tool frame plus
+    ``payload_offset``; the rotor inertia is the perturbation's armature.
+    """
+    import pinocchio as pin
+
+    model = copy.deepcopy(robot.model)
+    for k in range(1, model.njoints):
+        ine = model.inertias[k]
+        model.inertias[k] = pin.Inertia(ine.mass * perturbation.mass_scale[k - 1], ine.lever,
+                                        ine.inertia * perturbation.inertia_scale[k - 1])
+    if perturbation.payload > 0:
+        frame = model.frames[robot.tool_id]
+        centre = frame.placement.act(np.asarray(perturbation.payload_offset, dtype=float))
+        sphere = pin.Inertia.FromSphere(perturbation.payload, PAYLOAD_RADIUS)
+        model.inertias[frame.parentJoint] += pin.SE3(np.eye(3), centre).act(sphere)
+    model.armature = np.asarray(perturbation.armature, dtype=float)
+    return model
 
 
 class PinocchioPlant(Plant):
-    """Torques ``τ = (M(q) + diag(armature)) q̈ + C(q, q̇) q̇ + g(q)`` along the reference.
+    """Torques ``τ = M̃(q) q̈ + C̃(q, q̇) q̇ + g̃(q) + B q̇ + F_c sign(q̇)``, read by a biased, noisy sensor.
 
-    One sample per control period; ``armature`` is the robot's drive rotor inertia.
+    The tilde terms are the perturbed rigid-body model (rotor inertia included);
+    one sample per control period, at the reference (the tracking is perfect).
 
     Args:
         robot: A loaded :class:`~topto.robot.Robot`.
         control_period: Sample period [s].
-        seed: Seed of the torque noise.
-        mass_scale: Factor on every link's mass and inertia [-] (1: nominal).
-        payload: Point-like mass at the tool frame [kg] (0: none).
-        torque_noise: Standard deviation of Gaussian noise added to each torque [N·m].
+        seed: Seed of the sensor noise (one stream per execution).
+        mismatch: Mismatch profile (name, TOML file or object); ``none``: the nominal model.
+        torque_limit, velocity_limit: Per-joint limits that relative profiles refer to.
     """
 
     name = "pinocchio"
 
-    def __init__(self, robot, *, control_period: float = 1e-3, seed: int = 0,
-                 mass_scale: float = 1.0, payload: float = 0.0, torque_noise: float = 0.0):
-        import pinocchio as pin
-
-        for name, value, positive, top in (("control_period", control_period, True, 1.0),
-                                           ("mass_scale", mass_scale, True, 100.0),
-                                           ("payload", payload, False, 1000.0),
-                                           ("torque_noise", torque_noise, False, 1e4)):
-            number = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if not number or not np.isfinite(value) or value < 0 or (positive and value == 0) or value > top:
-                bound = "in (0, " if positive else "in [0, "
-                raise ConfigError(f"pinocchio plant: {name} must be a number {bound}{top:g}], got {value!r}")
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise ConfigError(f"pinocchio plant: seed must be an integer ≥ 0, got {seed!r}")
+    def __init__(self, robot, *, control_period: float = 1e-3, seed: int = 0, mismatch="none",
+                 torque_limit=None, velocity_limit=None):
+        self.control_period, self.seed = check_period_and_seed(self.name, control_period, seed)
         self.robot = robot
-        self.control_period = float(control_period)
-        self.seed = int(seed)
-        self.mass_scale, self.payload, self.torque_noise = float(mass_scale), float(payload), float(torque_noise)
-        model = copy.deepcopy(robot.model) if (mass_scale != 1.0 or payload) else robot.model
-        if mass_scale != 1.0:
-            for k in range(1, model.njoints):
-                ine = model.inertias[k]
-                model.inertias[k] = pin.Inertia(ine.mass * mass_scale, ine.lever, ine.inertia * mass_scale)
-        if payload:
-            frame = model.frames[robot.tool_id]
-            sphere = pin.Inertia.FromSphere(payload, 0.02)
-            model.inertias[frame.parentJoint] += frame.placement.act(sphere)
-        self._model = model
-        self._data = model.createData()
+        self.perturbation = realise_mismatch(mismatch, robot, torque_limit, velocity_limit)
+        self._model = perturbed_model(robot, self.perturbation)
+        self._data = self._model.createData()
         self._executions = 0
         self._closed = False
 
@@ -76,17 +79,37 @@ class PinocchioPlant(Plant):
             raise ConfigError(f"trajectory has {trajectory.path.dof} joints, the robot {self._model.nv}")
         ref = trajectory.sample(self.control_period)
         tau = inverse_dynamics(self._model, self._data, ref.q, ref.qd, ref.qdd)
-        if self.torque_noise:
-            # One stream per execution, so repeated runs differ but seeded sessions repeat.
-            rng = np.random.default_rng([self.seed, self._executions])
-            tau = tau + rng.normal(0.0, self.torque_noise, tau.shape)
+        tau += self.perturbation.friction(ref.qd)
+        # One noise stream per execution: repeated runs differ, seeded sessions repeat.
+        rng = np.random.default_rng([self.seed, self._executions])
         self._executions += 1
-        return Measurement(t=ref.t, q=ref.q, tau=tau,
-                           info={"plant": self.name, "mode": "inverse-dynamics"})
+        measured = self.perturbation.sensor(tau, rng)
+        zero = np.zeros(self._model.nv)
+        return Measurement(t=ref.t, q=ref.q, tau=measured,
+                           info={"plant": self.name, "mode": "inverse-dynamics",
+                                 "tracking_error_max": zero.tolist(),
+                                 "tracking_error_rms": zero.tolist()})
 
     def describe(self) -> dict:
-        return {"name": self.name, "control_period": self.control_period, "mass_scale": self.mass_scale,
-                "payload": self.payload, "torque_noise": self.torque_noise, "seed": self.seed}
+        return {"name": self.name, "control_period": self.control_period, "seed": self.seed,
+                "tracking": "ideal", "mismatch": self.perturbation.to_dict()}
+
+    def save_model(self, directory: str) -> list[str]:
+        """The perturbed inertias, rotor inertia and friction as JSON."""
+        import os
+
+        from ..rundir import write_json
+
+        m = self._model
+        bodies = [{"joint": m.names[k], "mass": float(m.inertias[k].mass),
+                   "com": m.inertias[k].lever.tolist(),
+                   "inertia_about_com": m.inertias[k].inertia.tolist()}
+                  for k in range(1, m.njoints)]
+        target = os.path.join(directory, "plant_model.json")
+        write_json(target, {"plant": self.name, "bodies": bodies,
+                            "armature": m.armature.tolist(),
+                            "perturbation": self.perturbation.to_dict()})
+        return [target]
 
     def close(self) -> None:
         self._closed = True

@@ -20,8 +20,13 @@ __all__ = ["RobotSpec", "bundled_urdf", "pybullet_data_urdf", "resolve_package_u
 PAPER_ACCELERATION = (50.0, 42.0, 70.0, 80.0, 80.0, 80.0)
 #: Paper Sec. V-A: torque limits ±[104, 103, 35, 8, 6.5, 6.5] N·m.
 PAPER_TORQUE = (104.0, 103.0, 35.0, 8.0, 6.5, 6.5)
-#: Reflected rotor inertia of topto6's drives [kg·m²].
-TOPTO6_ARMATURE = (0.7, 0.9, 0.4, 0.03, 0.03, 0.02)
+#: Reflected rotor inertia of topto6's drives [kg·m²]. Chosen so that the nominal
+#: model's step-1 peaks sit just under the limits (joints 2–3) and the limits bind
+#: through speed-dependent torques: a joint whose inertia × acceleration limit
+#: exceeds its torque limit turns the torque limit into an acceleration limit at
+#: every speed, which no marking of states can remove (the loop then walls off
+#: the grid; seen with joint 3 at 0.4 kg·m²).
+TOPTO6_ARMATURE = (0.7, 1.35, 0.12, 0.03, 0.03, 0.02)
 
 
 @dataclass(frozen=True)

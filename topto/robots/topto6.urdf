@@ -34,9 +34,10 @@
   Velocity [rad/s] 6.5 6.5 6.5 8 8 9.5 (fast small-arm class: 372 deg/s on axes 1-3);
   effort [N m] 104 103 35 8 6.5 6.5 (the paper's torque limits).
   Reflected rotor inertia (armature) is not expressible in URDF: topto's robot spec adds
-  [0.7, 0.9, 0.4, 0.03, 0.03, 0.02] kg m^2 to the nominal model (topto/robots/__init__.py).
-  With it, the paper's kinematic (step-1) optimum exceeds the joint-3 torque limit by
-  ~10% (line) and ~33% (cosine): the torque limits bind, as on the paper's arm.
+  [0.7, 1.35, 0.12, 0.03, 0.03, 0.02] kg m^2 to the nominal model (topto/robots/__init__.py).
+  With it, the paper's kinematic (step-1) optimum reaches 98-100% of the joint-2 torque
+  limit on the nominal model, and exceeds the limits on a plant with the default
+  mismatch profile (joint 2 on the line, joint 3 on the cosine).
   base_link is the root (fixed base): load with useFixedBase=True in PyBullet.
   Reach check: benchmarks/check_topto6_reach.py (tool-down line and cosine paths,
   elbow up: q2 in [-25, 48] deg, q3 in [4, 71] deg, q5 in [20, 48] deg along them).

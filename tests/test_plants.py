@@ -1,0 +1,138 @@
+"""The simulated plants on real MuJoCo and Pinocchio: agreement, tracking, the saved model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from topto.learners.dp import DPLearner
+from topto.mismatch import PROFILES
+from topto.plants.mujoco_plant import MujocoPlant
+from topto.plants.pinocchio_plant import PinocchioPlant
+
+mujoco = pytest.importorskip("mujoco")
+
+TORQUE = np.array([104, 103, 35, 8, 6.5, 6.5])
+#: Closed-loop tracking bound under the default profile [rad] (measured ≤ 3.4 mrad).
+TRACKING_BOUND_DEFAULT = 5e-3
+#: ... and with no mismatch, where only the servo's discretisation remains (measured ≤ 0.11 mrad).
+TRACKING_BOUND_NONE = 5e-4
+
+
+@pytest.fixture(scope="module")
+def trajectories(line_problem, cosine_problem, line_path, cosine_path):
+    return {name: DPLearner().learn(problem).trajectory(problem, path)
+            for name, problem, path in (("line", line_problem, line_path),
+                                        ("cosine", cosine_problem, cosine_path))}
+
+
+@pytest.mark.parametrize("name", ["line", "cosine"])
+@pytest.mark.parametrize("profile", ["none", "default"])
+def test_mujoco_ideal_equals_pinocchio(robot, trajectories, name, profile):
+    """Same URDF, same perturbation: the two backends agree to 1e-6 of each torque limit.
+
+    Under ``default`` this checks that payload, link errors, rotor inertia, friction
+    and the sensor are applied identically (both draw the same noise stream).
+    """
+    traj = trajectories[name]
+    with MujocoPlant(robot, mismatch=profile, tracking="ideal", torque_limit=TORQUE) as mj, \
+            PinocchioPlant(robot, mismatch=profile, torque_limit=TORQUE) as pin:
+        a, b = mj.execute(traj), pin.execute(traj)
+    assert np.array_equal(a.t, b.t)
+    assert np.max(np.abs(a.tau - b.tau) / TORQUE) < 1e-6
+    if profile == "none":     # and equal to the nominal model's RNEA
+        ref = traj.sample(1e-3)
+        rnea = robot.inverse_dynamics(ref.q, ref.qd, ref.qdd)
+        assert np.max(np.abs(a.tau - rnea) / TORQUE) < 1e-6
+
+
+@pytest.mark.parametrize("name", ["line", "cosine"])
+def test_closed_loop_tracks_within_the_stated_bound(robot, trajectories, name):
+    traj = trajectories[name]
+    with MujocoPlant(robot, mismatch="default", torque_limit=TORQUE) as plant:
+        m = plant.execute(traj)
+    ref = traj.sample(1e-3)
+    error = np.abs(ref.q - m.q)
+    assert error.max() < TRACKING_BOUND_DEFAULT
+    assert np.allclose(m.info["tracking_error_max"], error.max(axis=0))
+    assert np.allclose(m.info["tracking_error_rms"], np.sqrt(np.mean(error ** 2, axis=0)))
+    with MujocoPlant(robot, mismatch="none", torque_limit=TORQUE) as plant:
+        exact = plant.execute(traj)
+    assert np.max(np.abs(ref.q - exact.q)) < TRACKING_BOUND_NONE
+    # With no mismatch the servo's torques stay close to the model's (within 10% of the limit).
+    rnea = robot.inverse_dynamics(ref.q, ref.qd, ref.qdd)
+    assert np.max(np.abs(exact.tau - rnea) / TORQUE) < 0.1
+
+
+def test_default_mismatch_moves_the_peaks_by_5_to_25_percent(robot, trajectories):
+    """The documented gap: on the joint whose limit binds (joint 3) the measured peak differs
+    from the nominal model's by 5–25%."""
+    for traj in trajectories.values():
+        ref = traj.sample(1e-3)
+        nominal = np.abs(robot.inverse_dynamics(ref.q, ref.qd, ref.qdd)).max(axis=0)
+        with MujocoPlant(robot, mismatch="default", torque_limit=TORQUE) as plant:
+            measured = np.abs(plant.execute(traj).tau).max(axis=0)
+        gap = abs(measured[2] - nominal[2]) / nominal[2]
+        assert 0.05 <= gap <= 0.25, gap
+
+
+def test_seeded_plants_repeat_and_runs_draw_fresh_noise(robot, trajectories):
+    traj = trajectories["line"]
+    with MujocoPlant(robot, mismatch="default", seed=3) as a, MujocoPlant(robot, mismatch="default", seed=3) as b:
+        first_a, first_b = a.execute(traj), b.execute(traj)
+        second_a = a.execute(traj)
+    assert np.array_equal(first_a.tau, first_b.tau)
+    assert not np.array_equal(first_a.tau, second_a.tau)        # a new noise stream per run
+
+
+def test_saved_mjcf_is_the_simulated_model(robot, trajectories, tmp_path):
+    """The run directory's MJCF loads in MuJoCo alone and gives the plant's torques."""
+    traj = trajectories["cosine"]
+    with MujocoPlant(robot, mismatch="default", tracking="ideal") as plant:
+        (xml,) = plant.save_model(str(tmp_path))
+        model = mujoco.MjModel.from_xml_path(xml)
+        payload = PROFILES["default"].payload
+        assert model.nu == robot.dof and model.body("topto_payload").mass[0] == pytest.approx(payload)
+        ref = traj.sample(1e-3)
+        data = mujoco.MjData(model)
+        model.dof_frictionloss[:] = 0.0
+        k = ref.t.size // 2
+        data.qpos[:], data.qvel[:], data.qacc[:] = ref.q[k], ref.qd[k], ref.qdd[k]
+        mujoco.mj_inverse(model, data)
+        expected = data.qfrc_inverse + plant.perturbation.coulomb * np.sign(ref.qd[k])
+        assert np.allclose(plant._inverse(ref)[k], expected, atol=1e-9)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"tracking": "perfect"}, "tracking must be one of closed-loop, ideal"),
+    ({"substeps": 0}, "substeps must be an integer in [1, 1000]"),
+    ({"bandwidth_hz": -1.0}, "bandwidth_hz must be a number in (0, 200]"),
+    ({"mismatch": "nope"}, "unknown mismatch profile 'nope'"),
+])
+def test_bad_mujoco_options_are_one_line_errors(robot, kwargs, message):
+    from topto.errors import ToptoError
+
+    with pytest.raises(ToptoError) as info:
+        MujocoPlant(robot, **kwargs)
+    assert message in str(info.value)
+
+
+def test_iiwa_and_panda_agree_across_backends():
+    """Other URDFs: meshes, URDF damping (zeroed), locked fingers and mimic joints."""
+    from topto.paths.spline import SplinePath
+    from topto.robot import load_robot
+    from topto.trajectory import Trajectory
+
+    for name in ("iiwa", "panda"):
+        arm = load_robot(name)
+        lo = np.where(np.isfinite(arm.position_lower), arm.position_lower, -1.0)
+        hi = np.where(np.isfinite(arm.position_upper), arm.position_upper, 1.0)
+        mid = 0.5 * (lo + hi)
+        path = SplinePath([0.0, 0.5, 1.0], np.array([mid - 0.1 * (hi - lo), mid, mid + 0.1 * (hi - lo)]),
+                          arm.joint_names)
+        s = np.linspace(0, 1, 60)
+        traj = Trajectory(path, s, np.r_[0.0, np.full(58, 1.5), 0.0])
+        with MujocoPlant(arm, mismatch="default", tracking="ideal") as mj, \
+                PinocchioPlant(arm, mismatch="default") as pin:
+            a, b = mj.execute(traj), pin.execute(traj)
+        assert np.max(np.abs(a.tau - b.tau) / arm.effort) < 1e-6, name

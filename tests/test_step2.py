@@ -1,0 +1,179 @@
+"""Step 2, the interaction loop: marking, relearning from the saved state, what is recorded."""
+
+from __future__ import annotations
+
+import json
+import os
+import types
+
+import numpy as np
+import pytest
+
+from topto import hookimpl
+from topto.errors import PlantError
+from topto.marking import PaperMarking, find_violations
+from topto.measurement import Measurement
+from topto.pipeline import PlanConfig, plan
+from topto.plants.base import Plant
+from topto.plugins import Registry
+from topto.learners.dp import DPLearner
+
+
+# Marking ------------------------------------------------------------------------------
+def test_marking_maps_samples_to_the_states_of_their_segments(line_problem, line_path):
+    """A violation at time t marks (i, path[i]) of the segment t lies in — at any sample rate."""
+    result = DPLearner().learn(line_problem)
+    traj = result.trajectory(line_problem, line_path)
+    knots = traj.knot_times
+    limit = np.full(6, 10.0)
+    for period in (1e-3, 4e-3, 0.37e-3):          # 1 ms, a 4 ms bus cycle, off-grid
+        t = np.arange(0.0, traj.duration, period)
+        tau = np.zeros((t.size, 6))
+        chosen = [40, 41, 200]
+        for i in chosen:                               # one violating sample inside segment i
+            k = np.flatnonzero((t >= knots[i]) & (t < knots[i + 1]))
+            if k.size:
+                tau[k[0], 2] = 10.5                    # over on joint 3 only
+        m = Measurement(t=t, q=np.zeros((t.size, 6)), tau=tau)
+        v = find_violations(traj, m, limit)
+        hit = [i for i in chosen if np.any((t >= knots[i]) & (t < knots[i + 1]))]
+        assert v.count == len(hit) and list(v.segments) == hit
+        marks = PaperMarking().mark(line_problem, result.path, v)
+        assert sorted(zip(*np.nonzero(marks))) == [(i, result.path[i]) for i in hit]
+
+
+def test_a_violation_in_the_first_segment_marks_its_end_state(line_problem, line_path):
+    result = DPLearner().learn(line_problem)
+    traj = result.trajectory(line_problem, line_path)
+    t = np.array([0.0, traj.duration])
+    m = Measurement(t=t, q=np.zeros((2, 6)), tau=np.array([[0, 0, 11.0, 0, 0, 0], [0] * 6]))
+    marks = PaperMarking().mark(line_problem, result.path, find_violations(traj, m, np.full(6, 10.0)))
+    assert list(zip(*np.nonzero(marks))) == [(1, result.path[1])]      # (0, 0) cannot be excluded
+
+
+# The loop on the real plants ---------------------------------------------------------------
+#: Per-joint torque limits for the Pinocchio plant's loop: its ideal tracking has no servo
+#: ripple, so with the paper's limits the default mismatch leaves no violation; joint 2 at
+#: 101 N·m gives it work (5 runs on the line, 11 on the cosine).
+PINOCCHIO_TORQUE = [104, 101, 35, 8, 6.5, 6.5]
+
+
+@pytest.fixture(scope="module")
+def loops(tmp_path_factory):
+    """Both paper paths on both plants with the default mismatch (dp relearns: fast)."""
+    runs = {}
+    for plant in ("pinocchio", "mujoco"):
+        for path in ("line", "cosine"):
+            out = tmp_path_factory.mktemp("loop") / f"{plant}-{path}"
+            torque = PINOCCHIO_TORQUE if plant == "pinocchio" else None
+            runs[plant, path] = plan(PlanConfig(path=path, plant=plant, learner="dp", out=str(out),
+                                                torque=torque, max_interactions=400))
+    return runs
+
+
+@pytest.mark.parametrize("plant", ["pinocchio", "mujoco"])
+@pytest.mark.parametrize("path", ["line", "cosine"])
+def test_loop_ends_with_no_violation(loops, plant, path):
+    result = loops[plant, path]
+    summary = result.summary
+    first, last = summary["interactions"][0], summary["interactions"][-1]
+    assert first["violations"] > 0 and max(first["max_torque_ratio"]) > 1.0     # step 2 had work
+    assert summary["final"]["status"] == "violation-free"
+    assert last["violations"] == 0 and max(last["max_torque_ratio"]) <= 1.0
+    # Limits at every measured sample of the final run, from the file on disk.
+    rows = np.loadtxt(os.path.join(result.run_dir, "interactions", f"{last['k']:03d}", "measurement.csv"),
+                      delimiter=",", skiprows=1)
+    tau = rows[:, 2 + 6: 2 + 12]
+    assert np.all(np.abs(tau) <= np.array(summary["limits"]["torque"]))
+    # Each relearn avoided every state marked before it, and T never got shorter.
+    times = [r["T"] for r in summary["interactions"]]
+    assert all(b >= a - 1e-12 for a, b in zip(times, times[1:]))
+    assert not np.any(result.problem.marked & result.problem.feasible)
+    assert summary["final"]["T"] >= summary["step1"]["T"]
+
+
+def test_run_directory_records_every_interaction(loops):
+    result = loops["mujoco", "cosine"]
+    out, summary = result.run_dir, result.summary
+    on_disk = json.load(open(os.path.join(out, "summary.json")))
+    assert on_disk["final"] == json.loads(json.dumps(summary["final"]))
+    assert on_disk["mismatch"]["name"] == "default"
+    assert {"plant_model.xml", "robot.urdf", "summary.json", "path.csv"} <= set(os.listdir(out))
+    for record in summary["interactions"]:
+        folder = os.path.join(out, "interactions", f"{record['k']:03d}")
+        header = open(os.path.join(folder, "measurement.csv")).readline().strip().split(",")
+        assert header[:2] == ["t", "segment"] and "tau_joint3" in header and "error_joint6" in header
+        with open(os.path.join(folder, "marked.csv")) as fh:
+            assert fh.readline().strip() == "i,j,s,sd"
+            assert len(fh.readlines()) == record["marked"]
+        for key in ("k", "T", "violations", "max_torque_ratio", "marked", "learn_s", "plant_s"):
+            assert key in record
+    assert summary["final"]["interactions"] == len(summary["interactions"])
+
+
+def test_the_relearn_starts_from_the_saved_state(tmp_path):
+    """TOPTO-SARSA relearns from its specialised Q: far fewer episodes than step 1."""
+    result = plan(PlanConfig(path="cosine", plant="mujoco", out=str(tmp_path), max_interactions=4))
+    records = result.summary["interactions"]
+    assert len(records) >= 2
+    step1 = result.summary["step1"]["episodes"]
+    assert all(r["episodes"] * 5 < step1 for r in records[1:]), (step1, [r["episodes"] for r in records])
+
+
+def test_seeded_loops_repeat(tmp_path):
+    a = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path / "a"), max_interactions=5))
+    b = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path / "b"), max_interactions=5))
+    strip = lambda s: [{k: v for k, v in r.items() if not k.endswith("_s")} for r in s["interactions"]]
+    assert strip(a.summary) == strip(b.summary)
+
+
+# A plant that fails mid-run ------------------------------------------------------------
+class _FlakyPlant(Plant):
+    """Test fake: the Pinocchio plant's physics that fails on its third run (as a diverging simulation would)."""
+
+    name = "flaky"
+
+    def __init__(self, robot, *, control_period=1e-3, seed=0, mismatch="default", torque_limit=None,
+                 velocity_limit=None, fail="raise"):
+        from topto.plants.pinocchio_plant import PinocchioPlant
+
+        self.inner = PinocchioPlant(robot, control_period=control_period, seed=seed, mismatch=mismatch,
+                                    torque_limit=torque_limit, velocity_limit=velocity_limit)
+        self.control_period, self.fail, self.runs = control_period, fail, 0
+
+    def execute(self, trajectory):
+        self.runs += 1
+        m = self.inner.execute(trajectory)
+        if self.runs == 3:
+            if self.fail == "raise":
+                raise FloatingPointError("simulation diverged")
+            tau = m.tau.copy()
+            tau[10, 1] = np.nan
+            return Measurement(t=m.t, q=m.q, tau=tau)
+        return m
+
+
+def _registry_with_flaky():
+    plugin = types.ModuleType("flaky_plugin")
+
+    @hookimpl
+    def register_plants(register):
+        register("flaky", _FlakyPlant, summary="fails on its third run")
+
+    plugin.register_plants = register_plants
+    reg = Registry.from_entry_points(autoload=False)
+    reg.add_plugin(plugin, "flaky-plugin", "0")
+    return reg
+
+
+@pytest.mark.parametrize("fail, message", [("raise", "simulation diverged"),
+                                           ("nan", "tau contains NaN")])
+def test_a_plant_failing_mid_run_stops_the_loop_and_keeps_the_runs(tmp_path, fail, message):
+    with pytest.raises(PlantError) as info:
+        plan(PlanConfig(path="cosine", plant="flaky", learner="dp", out=str(tmp_path), torque=PINOCCHIO_TORQUE,
+                        plant_options={"fail": fail}), registry=_registry_with_flaky())
+    assert "run 2" in str(info.value) and message in str(info.value) and str(tmp_path) in str(info.value)
+    summary = json.load(open(tmp_path / "summary.json"))
+    assert len(summary["interactions"]) == 2 and summary["final"]["status"] == "plant-failed"
+    for k in (0, 1):
+        assert (tmp_path / "interactions" / f"{k:03d}" / "measurement.csv").exists()

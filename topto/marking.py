@@ -1,0 +1,117 @@
+"""Step 2's marking: from a measurement to the grid states to make infeasible.
+
+A plant's measurement is mapped to the grid by time: each sample lies in one
+segment of the executed trajectory (between columns i and i+1, entered at the
+velocity index ``path[i]``). :func:`find_violations` does that mapping once; a
+:class:`MarkingStrategy` then decides which states to mark. ``paper`` is the
+rule of the paper (Sec. IV-B): the state of every segment with a sample over a
+torque limit on any joint.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._arrays import frozen_array
+from .measurement import Measurement
+from .problem import PhaseProblem
+from .trajectory import Trajectory
+
+__all__ = ["Violations", "find_violations", "MarkingStrategy", "PaperMarking"]
+
+
+@dataclass(frozen=True, eq=False)
+class Violations:
+    """Where a measurement exceeds the torque limits.
+
+    Attributes:
+        ratio: ``|τ| / τ_limit`` of every sample, shape ``(K, dof)`` [-].
+        over: Samples over a limit on any joint, shape ``(K,)``.
+        segment: Grid segment of every sample, shape ``(K,)``.
+    """
+
+    ratio: np.ndarray
+    over: np.ndarray
+    segment: np.ndarray
+
+    def __post_init__(self):
+        ratio = frozen_array(self.ratio, "ratio", ndim=2)
+        k = ratio.shape[0]
+        object.__setattr__(self, "ratio", ratio)
+        object.__setattr__(self, "over", frozen_array(self.over, "over", shape=(k,), dtype=bool))
+        object.__setattr__(self, "segment", frozen_array(self.segment, "segment", shape=(k,),
+                                                         dtype=np.int64))
+
+    @property
+    def count(self) -> int:
+        """Samples over a limit on any joint."""
+        return int(np.count_nonzero(self.over))
+
+    @property
+    def peak_ratio(self) -> np.ndarray:
+        """Peak ``|τ| / τ_limit`` per joint, shape ``(dof,)`` [-]."""
+        return self.ratio.max(axis=0)
+
+    @property
+    def segments(self) -> np.ndarray:
+        """Distinct segments with a sample over a limit, increasing."""
+        return np.unique(self.segment[self.over])
+
+
+def find_violations(trajectory: Trajectory, measurement: Measurement, torque_limit) -> Violations:
+    """Map every measured sample to its grid segment and compare it with the limits.
+
+    Args:
+        trajectory: The trajectory that was executed (its clock starts at 0).
+        measurement: What the plant measured, at any sample times.
+        torque_limit: Per-joint torque limit [N·m].
+    """
+    ratio = np.abs(measurement.tau) / np.asarray(torque_limit, dtype=float)
+    return Violations(ratio=ratio, over=np.any(ratio > 1.0, axis=1),
+                      segment=trajectory.segment_at(measurement.t))
+
+
+class MarkingStrategy(abc.ABC):
+    """Chooses the states to mark infeasible after a run with violations."""
+
+    #: Registry name.
+    name: str = "marking"
+
+    @abc.abstractmethod
+    def mark(self, problem: PhaseProblem, path: np.ndarray, violations: Violations) -> np.ndarray:
+        """States to mark, a boolean array of the grid's shape ``(N, M)``.
+
+        Args:
+            problem: The problem the executed trajectory was learnt on.
+            path: Velocity index of the executed trajectory at each column, shape ``(N,)``.
+            violations: The measurement mapped to the grid.
+        """
+
+    def params(self) -> dict:
+        """JSON-ready parameters, written to ``summary.json``."""
+        return {}
+
+
+def segment_states(problem: PhaseProblem, path: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """The state each segment starts from, as a grid mask.
+
+    Segment 0 starts at (0, 0), which cannot be excluded (every trajectory starts
+    there): its end state (1, path[1]) is marked instead.
+    """
+    marks = np.zeros(problem.grid.shape, dtype=bool)
+    columns = np.asarray(segments, dtype=np.int64)
+    columns = np.where(columns == 0, 1, columns)
+    marks[columns, np.asarray(path)[columns]] = True
+    return marks
+
+
+class PaperMarking(MarkingStrategy):
+    """The paper's rule: mark the state of each segment with a sample over a limit."""
+
+    name = "paper"
+
+    def mark(self, problem, path, violations):
+        return segment_states(problem, path, violations.segments)
