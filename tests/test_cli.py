@@ -298,3 +298,24 @@ def test_odd_waypoint_values_and_small_robots(tmp_path):
     bad_profile = tmp_path / "bad-mismatch.toml"
     bad_profile.write_text("payload = -2\n")
     _one_line_error(_plan("--mismatch", str(bad_profile), "--learner", "dp"), "payload must be a number in [0, 1000]")
+
+
+def test_headline_command_runs_both_steps(tmp_path):
+    """`topto plan --plant mujoco --path cosine`: one line per run, the final table, a clean last run."""
+    result = runner.invoke(app, ["plan", "--plant", "mujoco", "--path", "cosine", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    runs = [ln for ln in result.stdout.splitlines() if ln.startswith("run ") and "T = " in ln]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert len(runs) == summary["final"]["interactions"] >= 2
+    assert "0 samples over a limit" in runs[-1] and "samples over a limit" in runs[0]
+    assert "final: status" in result.stdout and "violation-free" in result.stdout
+    assert summary["mismatch"]["name"] == "default" and summary["learner"] == "topto-sarsa"
+
+
+def test_step2_with_json_keeps_stdout_for_the_json(tmp_path):
+    result = runner.invoke(app, ["plan", "--plant", "mujoco", "--path", "line", "--learner", "dp",
+                                 "--out", str(tmp_path), "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["final"]["status"] == "violation-free"
+    assert "run   0/" in result.stderr
