@@ -52,6 +52,8 @@ def test_profile_from_toml_file(tmp_path):
     ("payload_offset = [0, 0]\n", "payload_offset must be 3 numbers"),
     ("coulomb_nm = [1, -2]\n", "coulomb_nm must be a list of numbers ≥ 0"),
     ("payload = \n", "malformed TOML"),
+    ('based_on = ["x"]\n', "based_on '['x']' is not a built-in profile"),
+    ("name = 5\n", "name must be a string"),
 ])
 def test_bad_profile_files_are_one_line_errors(tmp_path, body, message):
     f = tmp_path / "bad.toml"

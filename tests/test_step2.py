@@ -177,3 +177,33 @@ def test_a_plant_failing_mid_run_stops_the_loop_and_keeps_the_runs(tmp_path, fai
     assert len(summary["interactions"]) == 2 and summary["final"]["status"] == "plant-failed"
     for k in (0, 1):
         assert (tmp_path / "interactions" / f"{k:03d}" / "measurement.csv").exists()
+
+
+class _BadMarking(PaperMarking):
+    """Test fake: a plugin strategy returning a mask of the wrong shape."""
+
+    name = "bad"
+
+    def mark(self, problem, path, violations):
+        return np.ones((3, 3), bool)
+
+
+def test_a_bad_marking_plugin_is_answered_and_the_run_kept(tmp_path):
+    plugin = types.ModuleType("bad_marking")
+
+    @hookimpl
+    def register_markings(register):
+        register("bad", _BadMarking, summary="wrong shape")
+
+    plugin.register_markings = register_markings
+    reg = Registry.from_entry_points(autoload=False)
+    reg.add_plugin(plugin, "bad-marking", "0")
+    from topto.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"marking 'bad' returned a bool array of shape \(3, 3\)"):
+        plan(PlanConfig(path="cosine", learner="dp", marking="bad", torque=PINOCCHIO_TORQUE, out=str(tmp_path)),
+             registry=reg)
+    summary = json.load(open(tmp_path / "summary.json"))
+    assert summary["final"]["status"] == "marking-failed" and len(summary["interactions"]) == 1
+    assert (tmp_path / "interactions" / "000" / "measurement.csv").exists()
+

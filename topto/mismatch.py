@@ -264,7 +264,10 @@ def load_profile(name_or_file) -> MismatchProfile:
 def _from_table(table: dict, name: str, source: str | None = None) -> MismatchProfile:
     where = f"mismatch profile {source or name}"
     base_name = table.pop("based_on", "none")
-    if base_name not in PROFILES:
+    for key in ("name", "description"):
+        if key in table and not isinstance(table[key], str):
+            raise ConfigError(f"{where}: {key} must be a string, got {table[key]!r}")
+    if not isinstance(base_name, str) or base_name not in PROFILES:
         raise ConfigError(f"{where}: based_on '{base_name}' is not a built-in profile "
                           f"({', '.join(sorted(PROFILES))})")
     unknown = sorted(set(table) - _FIELDS)

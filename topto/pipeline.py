@@ -432,11 +432,18 @@ class _Loop:
             violations = find_violations(trajectory, measurement, self.limits["torque"])
             done = violations.count == 0
             last = done or k + 1 >= runs
-            marks = (np.zeros(self.problem.grid.shape, bool) if last
-                     else self.marking.mark(self.problem, learned.path, violations) & ~self.problem.marked)
+            marks, failure = np.zeros(self.problem.grid.shape, bool), None
+            if not last:
+                try:
+                    marks = self._marks(learned.path, violations)
+                except ToptoError as exc:
+                    failure = exc
             step = Interaction(k, learned, trajectory, measurement, violations, marks, plant_s)
             interactions.append(step)
-            self._record(step, trajectory, sample, measurement)
+            self._record(step, trajectory, sample, measurement)     # the run is kept whatever follows
+            if failure is not None:
+                self._finish(step, "marking-failed", str(failure))
+                raise ConfigError(f"{failure} (run directory {self.out})") from None
             if last:
                 self._finish(step, "violation-free" if done else "max-interactions")
                 return interactions
@@ -451,16 +458,40 @@ class _Loop:
             except ToptoError as exc:
                 self._finish(step, "relearn-failed", str(exc))
                 raise LearningError(f"relearning after run {k}: {exc} (run directory {self.out})") from None
-            trajectory = learned.trajectory(self.problem, path)
-            _check_sample_count(trajectory, self.robot.dof, self.plant.control_period)
+            try:
+                trajectory = learned.trajectory(self.problem, path)
+                _check_sample_count(trajectory, self.robot.dof, self._gate_period())
+            except (ToptoError, ValueError) as exc:
+                self._finish(step, "relearn-failed", first_line(exc))
+                raise LearningError(f"relearning after run {k}: {first_line(exc)} "
+                                    f"(run directory {self.out})") from None
             sample = trajectory.sample(self.summary["control_period"])
             k += 1
+
+    def _marks(self, path, violations) -> np.ndarray:
+        """The strategy's new marks, checked; the start column and the goal column are never marked."""
+        marks = np.asarray(self.marking.mark(self.problem, path, violations))
+        if marks.shape != self.problem.grid.shape or marks.dtype != bool:
+            raise ConfigError(f"marking '{self.marking.name}' returned a {marks.dtype} array of shape "
+                              f"{marks.shape}, not a boolean mask of the grid {self.problem.grid.shape}")
+        marks = marks.copy()
+        marks[0, :] = False
+        marks[-1, :] = False
+        return marks & ~self.problem.marked
+
+    def _gate_period(self) -> float:
+        """Period of the safety check: the plant's own, never coarser than 1 ms."""
+        return min(self.plant.control_period, 1e-3, self.summary["control_period"])
 
     def _execute(self, k, trajectory, sample):
         # Never send a trajectory over a kinematic limit (DESIGN.md §1): checked at
         # the period the plant itself samples it, and never coarser than 1 ms.
-        gate_period = min(self.plant.control_period, 1e-3)
-        gate = sample if gate_period == self.summary["control_period"] else trajectory.sample(gate_period)
+        gate_period = self._gate_period()
+        if gate_period == self.summary["control_period"]:
+            gate = sample
+        else:
+            _check_sample_count(trajectory, self.robot.dof, gate_period)
+            gate = trajectory.sample(gate_period)
         try:
             check_before_execution(gate, self.robot, self.limits)
         except SafetyError as exc:
