@@ -153,16 +153,16 @@ class _FlakyPlant(Plant):
         return m
 
 
-def _registry_with_flaky():
-    plugin = types.ModuleType("flaky_plugin")
+def _registry_with(hook: str, name: str, target) -> Registry:
+    """The built-ins plus a test plugin whose ``hook`` registers ``name`` → ``target``."""
+    plugin = types.ModuleType(f"{name}_plugin")
 
-    @hookimpl
-    def register_plants(register):
-        register("flaky", _FlakyPlant, summary="fails on its third run")
+    def register_one(register):
+        register(name, target, summary="test fake")
 
-    plugin.register_plants = register_plants
+    setattr(plugin, hook, hookimpl(register_one, specname=hook))
     reg = Registry.from_entry_points(autoload=False)
-    reg.add_plugin(plugin, "flaky-plugin", "0")
+    reg.add_plugin(plugin, f"{name}-plugin", "0")
     return reg
 
 
@@ -171,7 +171,7 @@ def _registry_with_flaky():
 def test_a_plant_failing_mid_run_stops_the_loop_and_keeps_the_runs(tmp_path, fail, message):
     with pytest.raises(PlantError) as info:
         plan(PlanConfig(path="cosine", plant="flaky", learner="dp", out=str(tmp_path), torque=PINOCCHIO_TORQUE,
-                        plant_options={"fail": fail}), registry=_registry_with_flaky())
+                        plant_options={"fail": fail}), registry=_registry_with("register_plants", "flaky", _FlakyPlant))
     assert "run 2" in str(info.value) and message in str(info.value) and str(tmp_path) in str(info.value)
     summary = json.load(open(tmp_path / "summary.json"))
     assert len(summary["interactions"]) == 2 and summary["final"]["status"] == "plant-failed"
@@ -189,15 +189,7 @@ class _BadMarking(PaperMarking):
 
 
 def test_a_bad_marking_plugin_is_answered_and_the_run_kept(tmp_path):
-    plugin = types.ModuleType("bad_marking")
-
-    @hookimpl
-    def register_markings(register):
-        register("bad", _BadMarking, summary="wrong shape")
-
-    plugin.register_markings = register_markings
-    reg = Registry.from_entry_points(autoload=False)
-    reg.add_plugin(plugin, "bad-marking", "0")
+    reg = _registry_with("register_markings", "bad", _BadMarking)
     from topto.errors import ConfigError
 
     with pytest.raises(ConfigError, match=r"marking 'bad' returned a bool array of shape \(3, 3\)"):

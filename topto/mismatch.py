@@ -239,8 +239,6 @@ def load_profile(name_or_file) -> MismatchProfile:
         return name_or_file
     if name_or_file is None:
         return PROFILES["none"]
-    if isinstance(name_or_file, dict):
-        return _from_table(dict(name_or_file), "inline")
     text = os.fspath(name_or_file)
     if text in PROFILES:
         return PROFILES[text]

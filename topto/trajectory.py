@@ -125,16 +125,17 @@ class Trajectory:
 
         Times before 0 map to the first segment, times at or after T to the last.
         """
-        knots = self.knot_times
-        return np.clip(np.searchsorted(knots, np.asarray(t, dtype=float), side="right") - 1,
-                       0, self.s.size - 2)
+        return self._segment(np.asarray(t, dtype=float), self.knot_times)
+
+    def _segment(self, t: np.ndarray, knots: np.ndarray) -> np.ndarray:
+        return np.clip(np.searchsorted(knots, t, side="right") - 1, 0, self.s.size - 2)
 
     def at(self, t) -> TrajectorySample:
         """The trajectory at the increasing times ``t`` [s] (any spacing; after T: at rest at the end)."""
         t = np.asarray(t, dtype=float)
         knots = self.knot_times
         total = knots[-1]
-        seg = self.segment_at(t)
+        seg = self._segment(t, knots)
         tau = np.clip(t - knots[seg], 0.0, None)
         sdd_seg = self.segment_sdd[seg]
         sd0 = self.sd[seg]

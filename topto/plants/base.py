@@ -11,7 +11,7 @@ from ..measurement import Measurement
 from ..mismatch import Perturbation, load_profile
 from ..trajectory import Trajectory
 
-__all__ = ["Plant", "realise_mismatch", "check_period_and_seed"]
+__all__ = ["Plant", "SimulatedPlant", "realise_mismatch", "check_period_and_seed"]
 
 
 class Plant(abc.ABC):
@@ -55,6 +55,32 @@ class Plant(abc.ABC):
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+class SimulatedPlant(Plant):
+    """What every simulated plant shares: the reference it runs and a noise stream per run.
+
+    Subclasses set ``seed`` and ``dof``; :meth:`close` makes further runs an error.
+    """
+
+    seed: int = 0
+    dof: int = 0
+    _executions: int = 0
+    _closed: bool = False
+
+    def _begin(self, trajectory: Trajectory):
+        """Check a run can start; return the reference sampled at the control period and
+        the run's noise generator (one stream per run: repeated runs differ, seeded sessions repeat)."""
+        if self._closed:
+            raise ConfigError(f"{self.name} plant is closed")
+        if trajectory.path.dof != self.dof:
+            raise ConfigError(f"trajectory has {trajectory.path.dof} joints, the robot {self.dof}")
+        rng = np.random.default_rng([self.seed, self._executions])
+        self._executions += 1
+        return trajectory.sample(self.control_period), rng
+
+    def close(self) -> None:
+        self._closed = True
 
 
 def realise_mismatch(mismatch, robot, torque_limit=None, velocity_limit=None) -> Perturbation:

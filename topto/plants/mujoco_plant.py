@@ -26,6 +26,7 @@ measured torque is the command read through the profile's biased, noisy sensor.
 
 from __future__ import annotations
 
+import copy
 import os
 
 import numpy as np
@@ -35,7 +36,7 @@ from ..measurement import Measurement
 from ..mismatch import PAYLOAD_RADIUS
 from ..robot import inverse_dynamics
 from ..trajectory import Trajectory
-from .base import Plant, check_period_and_seed, realise_mismatch
+from .base import SimulatedPlant, check_period_and_seed, realise_mismatch
 
 __all__ = ["MujocoPlant", "TRACKING_MODES"]
 
@@ -44,7 +45,7 @@ TRACKING_MODES = ("closed-loop", "ideal")
 DIVERGED = 0.5
 
 
-class MujocoPlant(Plant):
+class MujocoPlant(SimulatedPlant):
     """A MuJoCo simulation of the robot with a mismatch profile.
 
     Args:
@@ -96,12 +97,11 @@ class MujocoPlant(Plant):
         names = [self.model.joint(i).name for i in range(self.model.njnt)]
         if names != list(robot.joint_names):
             raise RobotError(f"MuJoCo's joints {names} differ from Pinocchio's {list(robot.joint_names)}")
+        self.dof = self.model.nv
         # Ideal tracking: the same plant without the Coulomb constraint, added analytically.
-        self._inverse_model = self._spec.compile()
+        self._inverse_model = copy.copy(self.model)
         self._inverse_model.dof_frictionloss[:] = 0.0
         self._inverse_data = mujoco.MjData(self._inverse_model)
-        self._executions = 0
-        self._closed = False
 
     # Model ----------------------------------------------------------------------
     def _build_spec(self):
@@ -158,13 +158,7 @@ class MujocoPlant(Plant):
 
     # Execution --------------------------------------------------------------------
     def execute(self, trajectory: Trajectory) -> Measurement:
-        if self._closed:
-            raise ConfigError("mujoco plant is closed")
-        if trajectory.path.dof != self.model.nv:
-            raise ConfigError(f"trajectory has {trajectory.path.dof} joints, the robot {self.model.nv}")
-        ref = trajectory.sample(self.control_period)
-        rng = np.random.default_rng([self.seed, self._executions])
-        self._executions += 1
+        ref, rng = self._begin(trajectory)
         if self.tracking == "ideal":
             tau, q = self._inverse(ref), ref.q
         else:
@@ -244,6 +238,3 @@ class MujocoPlant(Plant):
         target = os.path.join(directory, "plant_model.xml")
         atomic_write(target, self._spec.to_xml())
         return [target]
-
-    def close(self) -> None:
-        self._closed = True

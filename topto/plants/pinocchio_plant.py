@@ -12,12 +12,11 @@ import copy
 
 import numpy as np
 
-from ..errors import ConfigError
 from ..measurement import Measurement
 from ..mismatch import PAYLOAD_RADIUS, Perturbation
 from ..robot import inverse_dynamics
 from ..trajectory import Trajectory
-from .base import Plant, check_period_and_seed, realise_mismatch
+from .base import SimulatedPlant, check_period_and_seed, realise_mismatch
 
 __all__ = ["PinocchioPlant", "perturbed_model"]
 
@@ -46,7 +45,7 @@ def perturbed_model(robot, perturbation: Perturbation):
     return model
 
 
-class PinocchioPlant(Plant):
+class PinocchioPlant(SimulatedPlant):
     """Torques ``τ = M̃(q) q̈ + C̃(q, q̇) q̇ + g̃(q) + B q̇ + F_c sign(q̇)``, read by a biased, noisy sensor.
 
     The tilde terms are the perturbed rigid-body model (rotor inertia included);
@@ -69,20 +68,12 @@ class PinocchioPlant(Plant):
         self.perturbation = realise_mismatch(mismatch, robot, torque_limit, velocity_limit)
         self._model = perturbed_model(robot, self.perturbation)
         self._data = self._model.createData()
-        self._executions = 0
-        self._closed = False
+        self.dof = self._model.nv
 
     def execute(self, trajectory: Trajectory) -> Measurement:
-        if self._closed:
-            raise ConfigError("pinocchio plant is closed")
-        if trajectory.path.dof != self._model.nv:
-            raise ConfigError(f"trajectory has {trajectory.path.dof} joints, the robot {self._model.nv}")
-        ref = trajectory.sample(self.control_period)
+        ref, rng = self._begin(trajectory)
         tau = inverse_dynamics(self._model, self._data, ref.q, ref.qd, ref.qdd)
         tau += self.perturbation.friction(ref.qd)
-        # One noise stream per execution: repeated runs differ, seeded sessions repeat.
-        rng = np.random.default_rng([self.seed, self._executions])
-        self._executions += 1
         measured = self.perturbation.sensor(tau, rng)
         zero = np.zeros(self._model.nv)
         return Measurement(t=ref.t, q=ref.q, tau=measured,
@@ -110,6 +101,3 @@ class PinocchioPlant(Plant):
                             "armature": m.armature.tolist(),
                             "perturbation": self.perturbation.to_dict()})
         return [target]
-
-    def close(self) -> None:
-        self._closed = True
