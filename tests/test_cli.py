@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -319,3 +320,17 @@ def test_step2_with_json_keeps_stdout_for_the_json(tmp_path):
     summary = json.loads(result.stdout)
     assert summary["final"]["status"] == "violation-free"
     assert "run   0/" in result.stderr
+
+
+def test_pybullet_line_runs_both_steps_and_json_stdout_stays_clean(tmp_path):
+    """The issue's bar, `topto plan --plant pybullet --path line`, in a real process: PyBullet
+    prints on file descriptor 1 from C, which must not reach `--json`'s stdout."""
+    import subprocess
+
+    proc = subprocess.run([sys.executable, "-m", "topto.cli", "plan", "--plant", "pybullet", "--path", "line",
+                           "--out", str(tmp_path), "--json"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["plant"] == "pybullet" and summary["final"]["status"] == "violation-free"
+    assert summary["final"]["violations"] == 0 and summary["interactions"][0]["violations"] > 0
+    assert (tmp_path / "plant_model.urdf").is_file()

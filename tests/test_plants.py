@@ -1,4 +1,4 @@
-"""The simulated plants on real MuJoCo and Pinocchio: agreement, tracking, the saved model."""
+"""The simulated plants on real MuJoCo, PyBullet and Pinocchio: agreement, tracking, saved models."""
 
 from __future__ import annotations
 
@@ -9,8 +9,13 @@ from topto.learners.dp import DPLearner
 from topto.mismatch import PROFILES
 from topto.plants.mujoco_plant import MujocoPlant
 from topto.plants.pinocchio_plant import PinocchioPlant
+from topto.plants.pybullet_plant import PybulletPlant
 
 mujoco = pytest.importorskip("mujoco")
+pybullet = pytest.importorskip("pybullet")
+
+#: The simulators (servo plants); Pinocchio is the model they are compared against.
+SIMULATORS = {"mujoco": MujocoPlant, "pybullet": PybulletPlant}
 
 TORQUE = np.array([104, 103, 35, 8, 6.5, 6.5])
 #: Closed-loop tracking bound under the default profile [rad] (measured ≤ 3.4 mrad).
@@ -26,16 +31,17 @@ def trajectories(line_problem, cosine_problem, line_path, cosine_path):
                                         ("cosine", cosine_problem, cosine_path))}
 
 
+@pytest.mark.parametrize("sim", SIMULATORS)
 @pytest.mark.parametrize("name", ["line", "cosine"])
 @pytest.mark.parametrize("profile", ["none", "default"])
-def test_mujoco_ideal_equals_pinocchio(robot, trajectories, name, profile):
-    """Same URDF, same perturbation: the two backends agree to 1e-6 of each torque limit.
+def test_ideal_simulators_equal_pinocchio(robot, trajectories, sim, name, profile):
+    """Same URDF, same perturbation: each simulator agrees with Pinocchio to 1e-6 of each limit.
 
     Under ``default`` this checks that payload, link errors, rotor inertia, friction
-    and the sensor are applied identically (both draw the same noise stream).
+    and the sensor are applied identically (all draw the same noise stream).
     """
     traj = trajectories[name]
-    with MujocoPlant(robot, mismatch=profile, tracking="ideal", torque_limit=TORQUE) as mj, \
+    with SIMULATORS[sim](robot, mismatch=profile, tracking="ideal", torque_limit=TORQUE) as mj, \
             PinocchioPlant(robot, mismatch=profile, torque_limit=TORQUE) as pin:
         a, b = mj.execute(traj), pin.execute(traj)
     assert np.array_equal(a.t, b.t)
@@ -46,17 +52,18 @@ def test_mujoco_ideal_equals_pinocchio(robot, trajectories, name, profile):
         assert np.max(np.abs(a.tau - rnea) / TORQUE) < 1e-6
 
 
+@pytest.mark.parametrize("sim", SIMULATORS)
 @pytest.mark.parametrize("name", ["line", "cosine"])
-def test_closed_loop_tracks_within_the_stated_bound(robot, trajectories, name):
+def test_closed_loop_tracks_within_the_stated_bound(robot, trajectories, sim, name):
     traj = trajectories[name]
-    with MujocoPlant(robot, mismatch="default", torque_limit=TORQUE) as plant:
+    with SIMULATORS[sim](robot, mismatch="default", torque_limit=TORQUE) as plant:
         m = plant.execute(traj)
     ref = traj.sample(1e-3)
     error = np.abs(ref.q - m.q)
     assert error.max() < TRACKING_BOUND_DEFAULT
     assert np.allclose(m.info["tracking_error_max"], error.max(axis=0))
     assert np.allclose(m.info["tracking_error_rms"], np.sqrt(np.mean(error ** 2, axis=0)))
-    with MujocoPlant(robot, mismatch="none", torque_limit=TORQUE) as plant:
+    with SIMULATORS[sim](robot, mismatch="none", torque_limit=TORQUE) as plant:
         exact = plant.execute(traj)
     assert np.max(np.abs(ref.q - exact.q)) < TRACKING_BOUND_NONE
     # With no mismatch the servo's torques stay close to the model's (within 10% of the limit).
@@ -64,21 +71,36 @@ def test_closed_loop_tracks_within_the_stated_bound(robot, trajectories, name):
     assert np.max(np.abs(exact.tau - rnea) / TORQUE) < 0.1
 
 
-def test_default_mismatch_moves_the_peaks_by_5_to_25_percent(robot, trajectories):
+def test_closed_loop_simulators_agree_without_mismatch(robot, trajectories):
+    """MuJoCo (implicitfast, no damping) and PyBullet both step semi-implicit Euler at 0.25 ms:
+    on the nominal model the two servo runs agree sample for sample."""
+    traj = trajectories["cosine"]
+    runs = []
+    for plant_class in SIMULATORS.values():
+        with plant_class(robot, mismatch="none", torque_limit=TORQUE) as plant:
+            runs.append(plant.execute(traj))
+    assert np.max(np.abs(runs[0].q - runs[1].q)) < 1e-9
+    assert np.max(np.abs(runs[0].tau - runs[1].tau) / TORQUE) < 1e-6
+
+
+@pytest.mark.parametrize("sim", SIMULATORS)
+def test_default_mismatch_moves_the_peaks_by_5_to_25_percent(robot, trajectories, sim):
     """The documented gap: on the joint whose limit binds (joint 3) the measured peak differs
     from the nominal model's by 5–25%."""
     for traj in trajectories.values():
         ref = traj.sample(1e-3)
         nominal = np.abs(robot.inverse_dynamics(ref.q, ref.qd, ref.qdd)).max(axis=0)
-        with MujocoPlant(robot, mismatch="default", torque_limit=TORQUE) as plant:
+        with SIMULATORS[sim](robot, mismatch="default", torque_limit=TORQUE) as plant:
             measured = np.abs(plant.execute(traj).tau).max(axis=0)
         gap = abs(measured[2] - nominal[2]) / nominal[2]
         assert 0.05 <= gap <= 0.25, gap
 
 
-def test_seeded_plants_repeat_and_runs_draw_fresh_noise(robot, trajectories):
+@pytest.mark.parametrize("sim", SIMULATORS)
+def test_seeded_plants_repeat_and_runs_draw_fresh_noise(robot, trajectories, sim):
     traj = trajectories["line"]
-    with MujocoPlant(robot, mismatch="default", seed=3) as a, MujocoPlant(robot, mismatch="default", seed=3) as b:
+    plant_class = SIMULATORS[sim]
+    with plant_class(robot, mismatch="default", seed=3) as a, plant_class(robot, mismatch="default", seed=3) as b:
         first_a, first_b = a.execute(traj), b.execute(traj)
         second_a = a.execute(traj)
     assert np.array_equal(first_a.tau, first_b.tau)
@@ -103,22 +125,74 @@ def test_saved_mjcf_is_the_simulated_model(robot, trajectories, tmp_path):
         assert np.allclose(plant._inverse(ref)[k], expected, atol=1e-9)
 
 
+def test_saved_urdf_is_what_pybullet_simulates(robot, trajectories, tmp_path):
+    """The run directory's URDF loads in PyBullet alone; its inverse dynamics plus the rotor
+    inertia and friction noted in it give the plant's torques (payload and link errors included)."""
+    traj = trajectories["cosine"]
+    with PybulletPlant(robot, mismatch="default", tracking="ideal") as plant:
+        (urdf,) = plant.save_model(str(tmp_path))
+        expected = plant._inverse(traj.sample(1e-3))
+        p = plant.perturbation
+    client = pybullet.connect(pybullet.DIRECT)
+    try:
+        body = pybullet.loadURDF(urdf, useFixedBase=True, flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
+                                 physicsClientId=client)
+        pybullet.setGravity(0, 0, -9.81, physicsClientId=client)
+        ref = traj.sample(1e-3)
+        k = ref.t.size // 2
+        tau = pybullet.calculateInverseDynamics(body, ref.q[k].tolist(), ref.qd[k].tolist(),
+                                                ref.qdd[k].tolist(), physicsClientId=client)
+    finally:
+        pybullet.disconnect(client)
+    total = np.asarray(tau) + p.armature * ref.qdd[k] + p.friction(ref.qd[k])
+    assert np.allclose(total, expected[k], atol=1e-9)
+    total_mass = sum(float(x) for x in __import__("re").findall(r'<mass value="([^"]+)"', open(urdf).read()))
+    moving_mass = sum(robot.model.inertias[k].mass for k in range(1, robot.model.njoints))
+    assert total_mass == pytest.approx(moving_mass * 1.0, rel=0.1)   # ±8% per link + 0.5 kg payload
+
+
+def test_pybullet_reads_the_original_urdfs_like_pinocchio():
+    """topto gives PyBullet a URDF with Pinocchio's merged inertias; check that this rewrite hides
+    nothing: PyBullet's own parse of the unmodified URDF gives the same rigid-body torques."""
+    from topto.robot import load_robot
+
+    rng = np.random.default_rng(0)
+    for name in ("topto6", "iiwa"):
+        arm = load_robot(name)
+        client = pybullet.connect(pybullet.DIRECT)
+        try:
+            body = pybullet.loadURDF(arm.urdf_path, useFixedBase=True,
+                                     flags=pybullet.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client)
+            pybullet.setGravity(0, 0, -9.81, physicsClientId=client)
+            for _ in range(5):
+                q, qd, qdd = (rng.uniform(-1, 1, arm.dof) for _ in range(3))
+                tau = pybullet.calculateInverseDynamics(body, q.tolist(), qd.tolist(), qdd.tolist(),
+                                                        physicsClientId=client)
+                rigid = arm.inverse_dynamics(q, qd, qdd)[0] - arm.armature * qdd
+                assert np.max(np.abs(np.asarray(tau) - rigid) / arm.effort) < 1e-6, name
+        finally:
+            pybullet.disconnect(client)
+
+
+@pytest.mark.parametrize("sim", SIMULATORS)
 @pytest.mark.parametrize("kwargs, message", [
     ({"tracking": "perfect"}, "tracking must be one of closed-loop, ideal"),
     ({"substeps": 0}, "substeps must be an integer in [1, 1000]"),
     ({"bandwidth_hz": -1.0}, "bandwidth_hz must be a number in (0, 200]"),
     ({"mismatch": "nope"}, "unknown mismatch profile 'nope'"),
 ])
-def test_bad_mujoco_options_are_one_line_errors(robot, kwargs, message):
+def test_bad_simulator_options_are_one_line_errors(robot, sim, kwargs, message):
     from topto.errors import ToptoError
 
     with pytest.raises(ToptoError) as info:
-        MujocoPlant(robot, **kwargs)
-    assert message in str(info.value)
+        SIMULATORS[sim](robot, **kwargs)
+    assert message in str(info.value) and "\n" not in str(info.value)
 
 
 def test_iiwa_and_panda_agree_across_backends():
-    """Other URDFs: meshes, URDF damping (zeroed), locked fingers and mimic joints."""
+    """Other URDFs: meshes, URDF damping (zeroed), locked fingers and mimic joints.
+
+    The three backends, ideal tracking, under ``none`` and ``default``: within 1e-6 of each limit."""
     from topto.paths.spline import SplinePath
     from topto.robot import load_robot
     from topto.trajectory import Trajectory
@@ -132,7 +206,10 @@ def test_iiwa_and_panda_agree_across_backends():
                           arm.joint_names)
         s = np.linspace(0, 1, 60)
         traj = Trajectory(path, s, np.r_[0.0, np.full(58, 1.5), 0.0])
-        with MujocoPlant(arm, mismatch="default", tracking="ideal") as mj, \
-                PinocchioPlant(arm, mismatch="default") as pin:
-            a, b = mj.execute(traj), pin.execute(traj)
-        assert np.max(np.abs(a.tau - b.tau) / arm.effort) < 1e-6, name
+        for profile in ("none", "default"):
+            with PinocchioPlant(arm, mismatch=profile) as pin:
+                b = pin.execute(traj)
+            for sim, plant_class in SIMULATORS.items():
+                with plant_class(arm, mismatch=profile, tracking="ideal") as plant:
+                    a = plant.execute(traj)
+                assert np.max(np.abs(a.tau - b.tau) / arm.effort) < 1e-6, (name, profile, sim)

@@ -55,23 +55,28 @@ def test_a_violation_in_the_first_segment_marks_its_end_state(line_problem, line
 #: Per-joint torque limits for the Pinocchio plant's loop: its ideal tracking has no servo
 #: ripple, so with the paper's limits the default mismatch leaves no violation; joint 2 at
 #: 101 N·m gives it work (5 runs on the line, 11 on the cosine).
-PINOCCHIO_TORQUE = [104, 101, 35, 8, 6.5, 6.5]
+#: PyBullet's drive friction (solved per joint) differs from MuJoCo's friction-loss constraint:
+#: at the paper's limits the cosine's step-1 run peaks at 0.998 there; 102 N·m on joint 2 gives
+#: both paths work.
+LOOP_TORQUE = {"pinocchio": [104, 101, 35, 8, 6.5, 6.5], "mujoco": None,
+               "pybullet": [104, 102, 35, 8, 6.5, 6.5]}
+PLANTS = tuple(LOOP_TORQUE)
 
 
 @pytest.fixture(scope="module")
 def loops(tmp_path_factory):
-    """Both paper paths on both plants with the default mismatch (dp relearns: fast)."""
+    """Both paper paths on every plant with the default mismatch (dp relearns: fast)."""
     runs = {}
-    for plant in ("pinocchio", "mujoco"):
+    for plant in PLANTS:
         for path in ("line", "cosine"):
             out = tmp_path_factory.mktemp("loop") / f"{plant}-{path}"
-            torque = PINOCCHIO_TORQUE if plant == "pinocchio" else None
+            torque = LOOP_TORQUE[plant]
             runs[plant, path] = plan(PlanConfig(path=path, plant=plant, learner="dp", out=str(out),
                                                 torque=torque, max_interactions=400))
     return runs
 
 
-@pytest.mark.parametrize("plant", ["pinocchio", "mujoco"])
+@pytest.mark.parametrize("plant", PLANTS)
 @pytest.mark.parametrize("path", ["line", "cosine"])
 def test_loop_ends_with_no_violation(loops, plant, path):
     result = loops[plant, path]
@@ -170,7 +175,7 @@ def _registry_with(hook: str, name: str, target) -> Registry:
                                            ("nan", "tau contains NaN")])
 def test_a_plant_failing_mid_run_stops_the_loop_and_keeps_the_runs(tmp_path, fail, message):
     with pytest.raises(PlantError) as info:
-        plan(PlanConfig(path="cosine", plant="flaky", learner="dp", out=str(tmp_path), torque=PINOCCHIO_TORQUE,
+        plan(PlanConfig(path="cosine", plant="flaky", learner="dp", out=str(tmp_path), torque=LOOP_TORQUE["pinocchio"],
                         plant_options={"fail": fail}), registry=_registry_with("register_plants", "flaky", _FlakyPlant))
     assert "run 2" in str(info.value) and message in str(info.value) and str(tmp_path) in str(info.value)
     summary = json.load(open(tmp_path / "summary.json"))
@@ -193,7 +198,7 @@ def test_a_bad_marking_plugin_is_answered_and_the_run_kept(tmp_path):
     from topto.errors import ConfigError
 
     with pytest.raises(ConfigError, match=r"marking 'bad' returned a bool array of shape \(3, 3\)"):
-        plan(PlanConfig(path="cosine", learner="dp", marking="bad", torque=PINOCCHIO_TORQUE, out=str(tmp_path)),
+        plan(PlanConfig(path="cosine", learner="dp", marking="bad", torque=LOOP_TORQUE["pinocchio"], out=str(tmp_path)),
              registry=reg)
     summary = json.load(open(tmp_path / "summary.json"))
     assert summary["final"]["status"] == "marking-failed" and len(summary["interactions"]) == 1

@@ -11,6 +11,8 @@ def register_plants(register):
              summary="exact inverse dynamics of the robot model with a mismatch profile")
     register("mujoco", "topto.plants.mujoco_plant:MujocoPlant",
              summary="MuJoCo simulation of the URDF, servo tracking at 1 kHz, mismatch profile")
+    register("pybullet", "topto.plants.pybullet_plant:PybulletPlant",
+             summary="PyBullet simulation of the URDF, servo tracking at 1 kHz, mismatch profile")
 
 
 @hookimpl

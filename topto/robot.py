@@ -5,11 +5,11 @@ Pinocchio is imported here only, and only when a robot is loaded.
 
 from __future__ import annotations
 
-import contextlib
 import os
 
 import numpy as np
 
+from ._cio import c_output_silenced
 from .errors import RobotError, first_line, read_text
 from .robots import RobotSpec, resolve_package_uris
 
@@ -49,7 +49,7 @@ class Robot:
         self.urdf_xml = resolve_package_uris(text, urdf_path)
         _check_xml(self.urdf_xml, urdf_path)
         try:
-            with _c_stderr_silenced():   # urdfdom logs its parse errors on stderr
+            with c_output_silenced():   # urdfdom logs its parse errors on stderr
                 full = pin.buildModelFromXML(self.urdf_xml)
         except Exception as exc:  # Pinocchio raises ValueError/RuntimeError on bad URDFs
             raise RobotError(f"cannot parse URDF {urdf_path}: {first_line(exc)}") from None
@@ -172,23 +172,6 @@ def _check_xml(text: str, path: str) -> None:
         raise RobotError(f"cannot parse URDF {path}: malformed XML ({exc})") from None
     if root.tag != "robot":
         raise RobotError(f"cannot parse URDF {path}: the root element is <{root.tag}>, not <robot>")
-
-
-@contextlib.contextmanager
-def _c_stderr_silenced():
-    """Silence what C++ libraries write to file descriptor 2 (Python's stderr is untouched)."""
-    try:
-        saved = os.dup(2)
-    except OSError:
-        yield
-        return
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)
-            yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
 
 
 def load_robot(name_or_path: str, registry=None) -> Robot:

@@ -13,15 +13,7 @@ the nominal one until a mismatch profile perturbs it. What topto changes, and wh
   the actuator force at the URDF effort is lifted: torques above the limit must
   be measurable, as on a drive whose peak torque exceeds its rated torque.
 
-Closed-loop tracking (the default) runs a servo at the physics rate (``substeps``
-per control period, as a drive's inner loop runs faster than its setpoints):
-``τ = τ_ff + K_p (q_ref − q) + K_d (q̇_ref − q̇)``, with ``τ_ff`` the nominal
-model's inverse dynamics along the reference; positions and torques are sampled
-at each control instant. The gains
-put each joint at ``bandwidth_hz`` with ``damping_ratio`` on the nominal inertia
-seen by the joint at the start of the path: ``K_p = I ω²``, ``K_d = 2 ζ I ω``. The
-measured torque is the command read through the profile's biased, noisy sensor.
-``ideal`` tracking returns the plant's exact inverse dynamics along the reference.
+Tracking (``closed-loop`` servo or ``ideal``) is :class:`~topto.plants.servo.ServoPlant`'s.
 """
 
 from __future__ import annotations
@@ -31,36 +23,15 @@ import os
 
 import numpy as np
 
-from ..errors import ConfigError, PlantError, RobotError, first_line
-from ..measurement import Measurement
+from ..errors import RobotError, first_line
 from ..mismatch import PAYLOAD_RADIUS
-from ..robot import inverse_dynamics
-from ..trajectory import Trajectory
-from .base import SimulatedPlant, check_period_and_seed, realise_mismatch
+from .servo import ServoPlant
 
-__all__ = ["MujocoPlant", "TRACKING_MODES"]
-
-TRACKING_MODES = ("closed-loop", "ideal")
-#: Tracking error above which a closed-loop run is stopped as diverged [rad].
-DIVERGED = 0.5
+__all__ = ["MujocoPlant"]
 
 
-class MujocoPlant(SimulatedPlant):
-    """A MuJoCo simulation of the robot with a mismatch profile.
-
-    Args:
-        robot: A loaded :class:`~topto.robot.Robot` (its URDF is simulated).
-        control_period: Servo and measurement period [s] (1 ms in the paper).
-        seed: Seed of the torque-sensor noise (one stream per execution).
-        mismatch: Mismatch profile (name, TOML file or object); ``none``: the nominal model.
-        torque_limit, velocity_limit: Per-joint limits that relative profiles refer to.
-        tracking: ``closed-loop`` (servo with feedback) or ``ideal`` (exact inverse dynamics).
-        substeps: Physics steps per control period (timestep = period / substeps).
-        bandwidth_hz: Position-loop bandwidth of the servo [Hz].
-        damping_ratio: Damping ratio of the servo [-].
-        settle_s: Time the servo holds the start pose before the trajectory starts [s]
-            (not measured), so the run starts from rest under the plant's own gravity.
-    """
+class MujocoPlant(ServoPlant):
+    """A MuJoCo simulation of the robot with a mismatch profile (arguments: :class:`ServoPlant`)."""
 
     name = "mujoco"
 
@@ -71,22 +42,8 @@ class MujocoPlant(SimulatedPlant):
         import mujoco
 
         self._mj = mujoco
-        self.control_period, self.seed = check_period_and_seed(self.name, control_period, seed)
-        if tracking not in TRACKING_MODES:
-            raise ConfigError(f"mujoco plant: tracking must be one of {', '.join(TRACKING_MODES)}, "
-                              f"got {tracking!r}")
-        if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 1000:
-            raise ConfigError(f"mujoco plant: substeps must be an integer in [1, 1000], got {substeps!r}")
-        for key, value, top in (("bandwidth_hz", bandwidth_hz, 0.2 / self.control_period),
-                                ("damping_ratio", damping_ratio, 10.0), ("settle_s", settle_s, 10.0)):
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
-            if not ok or value < 0 or value > top or (key != "settle_s" and value == 0):
-                raise ConfigError(f"mujoco plant: {key} must be a number in (0, {top:g}], got {value!r}")
-        self.robot = robot
-        self.tracking, self.substeps = tracking, substeps
-        self.bandwidth_hz, self.damping_ratio, self.settle_s = (float(bandwidth_hz), float(damping_ratio),
-                                                                float(settle_s))
-        self.perturbation = realise_mismatch(mismatch, robot, torque_limit, velocity_limit)
+        self._configure(robot, control_period, seed, mismatch, torque_limit, velocity_limit,
+                        tracking, substeps, bandwidth_hz, damping_ratio, settle_s)
         self._spec = self._build_spec()
         try:
             self.model = self._spec.compile()
@@ -123,7 +80,7 @@ class MujocoPlant(SimulatedPlant):
             if body.name != "world" and body.mass == 0 and rotational:
                 body.mass = 1e-12
         spec.fuse_static()
-        spec.option.timestep = self.control_period / self.substeps
+        spec.option.timestep = self.timestep
         spec.option.integrator = mj.mjtIntegrator.mjINT_IMPLICITFAST
         spec.option.disableflags |= int(mj.mjtDisableBit.mjDSBL_CONTACT) | int(mj.mjtDisableBit.mjDSBL_LIMIT)
         for k, name in enumerate(robot.joint_names):
@@ -156,20 +113,7 @@ class MujocoPlant(SimulatedPlant):
             payload.inertia, payload.explicitinertial = np.full(3, inertia), True
         return spec
 
-    # Execution --------------------------------------------------------------------
-    def execute(self, trajectory: Trajectory) -> Measurement:
-        ref, rng = self._begin(trajectory)
-        if self.tracking == "ideal":
-            tau, q = self._inverse(ref), ref.q
-        else:
-            tau, q = self._closed_loop(trajectory, ref)
-        error = ref.q - q
-        return Measurement(
-            t=ref.t, q=q, tau=self.perturbation.sensor(tau, rng),
-            info={"plant": self.name, "mode": self.tracking,
-                  "tracking_error_max": np.max(np.abs(error), axis=0).tolist(),
-                  "tracking_error_rms": np.sqrt(np.mean(error ** 2, axis=0)).tolist()})
-
+    # Simulation (what ServoPlant runs) -----------------------------------------------
     def _inverse(self, ref) -> np.ndarray:
         """Exact plant torques along the reference (rigid body, rotor, friction)."""
         m, d = self._inverse_model, self._inverse_data
@@ -180,56 +124,21 @@ class MujocoPlant(SimulatedPlant):
             tau[k] = d.qfrc_inverse
         return tau + self.perturbation.coulomb * np.sign(ref.qd)
 
-    def gains(self, q0) -> tuple[np.ndarray, np.ndarray]:
-        """Servo gains ``(K_p [N·m/rad], K_d [N·m·s/rad])`` per joint at configuration ``q0``."""
-        import pinocchio as pin
+    def _reset(self, q0) -> None:
+        self._mj.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = q0
+        self._mj.mj_forward(self.model, self.data)
 
-        inertia = np.diag(pin.crba(self.robot.model, self.robot.data, np.asarray(q0, dtype=float)))
-        omega = 2 * np.pi * self.bandwidth_hz
-        return inertia * omega ** 2, 2 * self.damping_ratio * inertia * omega
+    def _state(self):
+        return self.data.qpos.copy(), self.data.qvel.copy()
 
-    def _closed_loop(self, trajectory, ref) -> tuple[np.ndarray, np.ndarray]:
-        """Simulate the servo; return the torques and positions at the control instants."""
-        mj, m, d = self._mj, self.model, self.data
-        # The servo runs at the physics rate on the exact reference (a drive
-        # interpolates its setpoints); it is sampled at the control period.
-        h = self.control_period / self.substeps
-        fine = trajectory.at(np.arange(ref.t.size * self.substeps) * h)
-        ff = inverse_dynamics(self.robot.model, self.robot.data, fine.q, fine.qd, fine.qdd)
-        kp, kd = self.gains(ref.q[0])
-        mj.mj_resetData(m, d)
-        d.qpos[:] = ref.q[0]
-        mj.mj_forward(m, d)
-        hold = inverse_dynamics(self.robot.model, self.robot.data, ref.q[0], 0 * ref.q[0], 0 * ref.q[0])[0]
-        for _ in range(int(round(self.settle_s / h))):
-            d.ctrl[:] = hold + kp * (fine.q[0] - d.qpos) - kd * d.qvel
-            mj.mj_step(m, d)
-        tau = np.empty_like(ref.q)
-        q = np.empty_like(ref.q)
-        for i in range(fine.t.size):
-            error = fine.q[i] - d.qpos
-            command = ff[i] + kp * error + kd * (fine.qd[i] - d.qvel)
-            if i % self.substeps == 0:
-                k = i // self.substeps
-                q[k], tau[k] = d.qpos, command
-                worst = float(np.max(np.abs(error)))
-                if not np.all(np.isfinite(command)) or not worst <= DIVERGED:
-                    raise PlantError(f"mujoco plant: the simulation diverged at t = {ref.t[k]:.4g} s "
-                                     f"(tracking error {worst:.3g} rad)")
-            d.ctrl[:] = command
-            mj.mj_step(m, d)
-        return tau, q
+    def _step(self, command) -> None:
+        self.data.ctrl[:] = command
+        self._mj.mj_step(self.model, self.data)
 
     # Description --------------------------------------------------------------------
     def describe(self) -> dict:
-        kp, kd = self.gains(np.clip(np.zeros(self.model.nv), self.robot.position_lower,
-                                    self.robot.position_upper))
-        return {"name": self.name, "control_period": self.control_period, "seed": self.seed,
-                "tracking": self.tracking, "substeps": self.substeps,
-                "timestep": self.model.opt.timestep, "bandwidth_hz": self.bandwidth_hz,
-                "damping_ratio": self.damping_ratio, "settle_s": self.settle_s,
-                "mujoco_version": self._mj.__version__,
-                "mismatch": self.perturbation.to_dict()}
+        return {**super().describe(), "mujoco_version": self._mj.__version__}
 
     def save_model(self, directory: str) -> list[str]:
         """The compiled model as MJCF (mismatch applied), loadable by MuJoCo alone."""

@@ -1,0 +1,156 @@
+"""What the simulated servo plants (MuJoCo, PyBullet) share: the servo law and its run.
+
+A simulator plugin supplies four things — the plant's exact inverse dynamics
+(``_inverse``), and a physics state it can reset, read and step under a motor
+torque (``_reset``, ``_state``, ``_step``) — and :class:`ServoPlant` does the rest:
+
+``closed-loop`` tracking runs a servo at the physics rate (``substeps`` per control
+period, as a drive's inner loop runs faster than its setpoints) on the exact
+reference: ``τ = τ_ff + K_p (q_ref − q) + K_d (q̇_ref − q̇)``, with ``τ_ff`` the
+*nominal* model's inverse dynamics along the reference. The gains put each joint at
+``bandwidth_hz`` with ``damping_ratio`` on the nominal inertia the joint sees at the
+start of the path: ``K_p = I ω²``, ``K_d = 2 ζ I ω``. The servo first holds the start
+pose for ``settle_s`` with gravity-only feedforward, so the run starts from rest
+under the plant's own gravity. Positions and torque commands are sampled at each
+control instant; the measured torque is the command read through the mismatch
+profile's biased, noisy sensor.
+
+``ideal`` tracking returns the plant's exact inverse dynamics along the reference.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import numpy as np
+
+from ..errors import ConfigError, PlantError
+from ..measurement import Measurement
+from ..robot import inverse_dynamics
+from ..trajectory import Trajectory
+from .base import SimulatedPlant, check_period_and_seed, realise_mismatch
+
+__all__ = ["ServoPlant", "TRACKING_MODES", "DIVERGED"]
+
+TRACKING_MODES = ("closed-loop", "ideal")
+#: Tracking error above which a closed-loop run is stopped as diverged [rad].
+DIVERGED = 0.5
+
+
+class ServoPlant(SimulatedPlant):
+    """A simulated arm with a mismatch profile, tracked by a servo or by exact inverse dynamics.
+
+    Args:
+        robot: A loaded :class:`~topto.robot.Robot` (its URDF is simulated).
+        control_period: Servo and measurement period [s] (1 ms in the paper).
+        seed: Seed of the torque-sensor noise (one stream per execution).
+        mismatch: Mismatch profile (name, TOML file or object); ``none``: the nominal model.
+        torque_limit, velocity_limit: Per-joint limits that relative profiles refer to.
+        tracking: ``closed-loop`` (servo with feedback) or ``ideal`` (exact inverse dynamics).
+        substeps: Physics steps per control period (timestep = period / substeps).
+        bandwidth_hz: Position-loop bandwidth of the servo [Hz].
+        damping_ratio: Damping ratio of the servo [-].
+        settle_s: Time the servo holds the start pose before the trajectory starts [s]
+            (not measured).
+    """
+
+    def _configure(self, robot, control_period, seed, mismatch, torque_limit, velocity_limit,
+                   tracking, substeps, bandwidth_hz, damping_ratio, settle_s) -> None:
+        """Validate and store the common options (subclasses call this first)."""
+        self.control_period, self.seed = check_period_and_seed(self.name, control_period, seed)
+        if tracking not in TRACKING_MODES:
+            raise ConfigError(f"{self.name} plant: tracking must be one of {', '.join(TRACKING_MODES)}, "
+                              f"got {tracking!r}")
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 1000:
+            raise ConfigError(f"{self.name} plant: substeps must be an integer in [1, 1000], got {substeps!r}")
+        for key, value, top in (("bandwidth_hz", bandwidth_hz, 0.2 / self.control_period),
+                                ("damping_ratio", damping_ratio, 10.0), ("settle_s", settle_s, 10.0)):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
+            if not ok or value < 0 or value > top or (key != "settle_s" and value == 0):
+                raise ConfigError(f"{self.name} plant: {key} must be a number in (0, {top:g}], got {value!r}")
+        self.robot = robot
+        self.tracking, self.substeps = tracking, substeps
+        self.bandwidth_hz, self.damping_ratio = float(bandwidth_hz), float(damping_ratio)
+        self.settle_s = float(settle_s)
+        self.perturbation = realise_mismatch(mismatch, robot, torque_limit, velocity_limit)
+
+    # What a simulator supplies ------------------------------------------------------
+    @abc.abstractmethod
+    def _inverse(self, ref) -> np.ndarray:
+        """The plant's exact torques along ``ref`` (a sampled trajectory), shape ``(K, dof)`` [N·m]."""
+
+    @abc.abstractmethod
+    def _reset(self, q0: np.ndarray) -> None:
+        """Put the simulated arm at rest at ``q0`` [rad]."""
+
+    @abc.abstractmethod
+    def _state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Current joint positions [rad] and velocities [rad/s] (copies)."""
+
+    @abc.abstractmethod
+    def _step(self, command: np.ndarray) -> None:
+        """Advance one physics step (``control_period / substeps``) under motor torques ``command`` [N·m]."""
+
+    # The servo ------------------------------------------------------------------------
+    @property
+    def timestep(self) -> float:
+        """Physics step [s]."""
+        return self.control_period / self.substeps
+
+    def gains(self, q0) -> tuple[np.ndarray, np.ndarray]:
+        """Servo gains ``(K_p [N·m/rad], K_d [N·m·s/rad])`` per joint at configuration ``q0``."""
+        import pinocchio as pin
+
+        inertia = np.diag(pin.crba(self.robot.model, self.robot.data, np.asarray(q0, dtype=float)))
+        omega = 2 * np.pi * self.bandwidth_hz
+        return inertia * omega ** 2, 2 * self.damping_ratio * inertia * omega
+
+    def execute(self, trajectory: Trajectory) -> Measurement:
+        ref, rng = self._begin(trajectory)
+        if self.tracking == "ideal":
+            tau, q = self._inverse(ref), ref.q
+        else:
+            tau, q = self._closed_loop(trajectory, ref)
+        error = ref.q - q
+        return Measurement(
+            t=ref.t, q=q, tau=self.perturbation.sensor(tau, rng),
+            info={"plant": self.name, "mode": self.tracking,
+                  "tracking_error_max": np.max(np.abs(error), axis=0).tolist(),
+                  "tracking_error_rms": np.sqrt(np.mean(error ** 2, axis=0)).tolist()})
+
+    def _closed_loop(self, trajectory, ref) -> tuple[np.ndarray, np.ndarray]:
+        """Simulate the servo; return the torques and positions at the control instants."""
+        h = self.timestep
+        # The servo runs at the physics rate on the exact reference (a drive
+        # interpolates its setpoints); it is sampled at the control period.
+        fine = trajectory.at(np.arange(ref.t.size * self.substeps) * h)
+        model, data = self.robot.model, self.robot.data
+        ff = inverse_dynamics(model, data, fine.q, fine.qd, fine.qdd)
+        kp, kd = self.gains(ref.q[0])
+        zero = np.zeros_like(ref.q[0])
+        hold = inverse_dynamics(model, data, ref.q[0], zero, zero)[0]
+        self._reset(ref.q[0])
+        for _ in range(int(round(self.settle_s / h))):
+            q, qd = self._state()
+            self._step(hold + kp * (fine.q[0] - q) - kd * qd)
+        tau = np.empty_like(ref.q)
+        measured_q = np.empty_like(ref.q)
+        for i in range(fine.t.size):
+            q, qd = self._state()
+            error = fine.q[i] - q
+            command = ff[i] + kp * error + kd * (fine.qd[i] - qd)
+            if i % self.substeps == 0:
+                k = i // self.substeps
+                measured_q[k], tau[k] = q, command
+                worst = float(np.max(np.abs(error)))
+                if not np.all(np.isfinite(command)) or not worst <= DIVERGED:
+                    raise PlantError(f"{self.name} plant: the simulation diverged at t = {ref.t[k]:.4g} s "
+                                     f"(tracking error {worst:.3g} rad)")
+            self._step(command)
+        return tau, measured_q
+
+    def describe(self) -> dict:
+        return {"name": self.name, "control_period": self.control_period, "seed": self.seed,
+                "tracking": self.tracking, "substeps": self.substeps, "timestep": self.timestep,
+                "bandwidth_hz": self.bandwidth_hz, "damping_ratio": self.damping_ratio,
+                "settle_s": self.settle_s, "mismatch": self.perturbation.to_dict()}
