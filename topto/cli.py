@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from .errors import ConfigError, ToptoError
+from .errors import ConfigError, MeasurementPending, ToptoError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   rich_markup_mode=None,
@@ -20,13 +20,22 @@ out = Console(highlight=False, soft_wrap=True)
 err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
+#: Exit status of a run that stopped to wait for a measurement (``--resume`` goes on).
+WAITING = 3
+
+
 def reports_errors(fn):
-    """Turn a ToptoError into one line on stderr and exit status 2 (no traceback)."""
+    """Turn a ToptoError into one line on stderr and exit status 2 (no traceback);
+    a plant waiting for a measurement exits with status 3."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
+        except MeasurementPending as exc:
+            # Not an error: the plant waits for the user's measurement (exit 3).
+            err.print(f"topto: waiting for a measurement: {exc}", markup=False)
+            raise typer.Exit(WAITING) from None
         except ToptoError as exc:
             err.print(f"topto: error: {exc}", markup=False)
             raise typer.Exit(2) from None
@@ -83,6 +92,7 @@ def plan(
     config_file: Optional[str] = typer.Option(None, "--config", help="TOML file of these options (the command line wins)."),
     out_dir: Optional[str] = typer.Option(None, "--out", help="Run directory (default: runs/plan-<time>)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
+    resume: Optional[str] = typer.Option(None, "--resume", help="Run directory of an earlier plan to continue, with its own configuration (e.g. once a replay plant's measurement is there)."),
 ):
     """Learn the kinematic time-optimal trajectory (step 1), then run it on the plant,
     mark the states where measured torques exceed the limits and relearn until a run
@@ -90,13 +100,12 @@ def plan(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from .config import load_config
-    from .pipeline import PlanConfig
+    from .pipeline import PlanConfig, resume_config
     from .pipeline import plan as run_plan
     from .problem import parse_grid
 
     if config_file is not None and not config_file.strip():
         raise ConfigError("--config needs a file name")
-    fields = load_config(config_file) if config_file else {}
     given = {
         "robot": robot, "path": path, "plant": plant, "learner": learner,
         "grid": parse_grid(grid) if grid else None, "seed": seed, "episodes": episodes,
@@ -106,11 +115,21 @@ def plan(
         "control_period": control_period, "out": out_dir, "mismatch": mismatch,
         "max_interactions": max_interactions, "marking": marking,
     }
-    fields.update({k: v for k, v in given.items() if v is not None})
-    for key, items, what in (("learner_options", learner_opt, "--learner-opt"),
-                             ("plant_options", plant_opt, "--plant-opt")):
-        fields[key] = {**fields.get(key, {}), **parse_options(items, what)}
-    config = PlanConfig(**fields)
+    if resume is not None:
+        option = {"velocity": "vel-limit", "acceleration": "acc-limit", "torque": "torque-limit"}
+        extra = sorted(option.get(k, k.replace("_", "-")) for k, v in given.items() if v is not None)
+        extra += [name for name, v in (("learner-opt", learner_opt), ("plant-opt", plant_opt),
+                                       ("config", config_file)) if v]
+        if extra:
+            raise ConfigError(f"--resume continues a run with its own configuration: drop --{', --'.join(extra)}")
+        config = resume_config(resume)
+    else:
+        fields = load_config(config_file) if config_file else {}
+        fields.update({k: v for k, v in given.items() if v is not None})
+        for key, items, what in (("learner_options", learner_opt, "--learner-opt"),
+                                 ("plant_options", plant_opt, "--plant-opt")):
+            fields[key] = {**fields.get(key, {}), **parse_options(items, what)}
+        config = PlanConfig(**fields)
     if config.episodes is not None and config.episodes < 1:
         raise ConfigError(f"--episodes must be ≥ 1, got {config.episodes}")
     log = err if as_json else out       # --json keeps stdout for the JSON alone

@@ -68,6 +68,13 @@ class PlantError(ToptoError, RuntimeError):
     """A plant that failed during an execution or returned an invalid measurement."""
 
 
+class MeasurementPending(PlantError):
+    """A plant handed the trajectory out and waits for its measurement (file exchange).
+
+    Not a failure: ``topto plan --resume DIR`` goes on once the measurement is there.
+    """
+
+
 class BackendMissingError(ToptoError, ImportError):
     """A plugin whose simulator or bus library is not installed."""
 

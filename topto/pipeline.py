@@ -14,7 +14,9 @@ Every run is written to the run directory as soon as it is measured, and
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
+import json
 import os
 import time
 from dataclasses import dataclass, field
@@ -23,11 +25,11 @@ from typing import Callable
 import numpy as np
 
 from . import __version__
-from .errors import ConfigError, LearningError, PlantError, ToptoError, first_line
+from .errors import ConfigError, LearningError, MeasurementPending, PlantError, ToptoError, first_line, read_text
 from .marking import find_violations
 from .constraints import validate_limits
 from .problem import build_problem, check_grid_fits
-from .rundir import new_run_dir, write_csv, write_json
+from .rundir import new_run_dir, trajectory_columns, write_csv, write_json
 from .safety import SafetyError, check_before_execution
 
 __all__ = ["PlanConfig", "PlanResult", "Interaction", "plan", "resolve_limits", "kinematic_peaks",
@@ -42,7 +44,10 @@ DEFAULT_MAX_INTERACTIONS = 300
 MIN_CONTROL_PERIOD, MAX_CONTROL_PERIOD = 1e-5, 0.1
 #: Plant arguments set by topto itself, not by --plant-opt.
 RESERVED_PLANT_OPTIONS = ("robot", "control_period", "seed", "mismatch", "torque_limit",
-                          "velocity_limit")
+                          "velocity_limit", "run_dir")
+#: The run's configuration, written before any work: what ``--resume`` reads.
+PLAN_FILE = "plan.json"
+PLAN_SCHEMA = 1
 #: Longest trajectory, in control samples, that topto samples and sends (~28 h at 1 ms).
 MAX_SAMPLES = 10 ** 8
 
@@ -186,6 +191,67 @@ def _path_name_and_file(config: PlanConfig, registry) -> tuple[str, str | None]:
     return name, None
 
 
+def load_path(config: PlanConfig, robot, registry=None):
+    """The path ``config`` names (a registered path or a waypoint file), built for ``robot``."""
+    from .plugins import get_registry
+
+    reg = registry or get_registry()
+    name, file = _path_name_and_file(config, reg)
+    return _create(reg.get("path", name), "path", name, reg, robot, **({"file": file} if file else {}))
+
+
+def _write_plan_file(out: str, config: PlanConfig) -> None:
+    """Record the configuration, file names made absolute, so that ``--resume`` can rerun it."""
+    from .mismatch import MismatchProfile
+
+    fields = dataclasses.asdict(config)
+    for key in ("robot", "path"):
+        if os.path.isfile(fields[key]):
+            fields[key] = os.path.abspath(fields[key])
+    if isinstance(config.mismatch, MismatchProfile):
+        fields["mismatch"] = {"profile": config.mismatch.to_dict()}
+    elif isinstance(config.mismatch, str) and os.path.isfile(config.mismatch):
+        fields["mismatch"] = os.path.abspath(config.mismatch)
+    fields["out"] = os.path.abspath(out)
+    write_json(os.path.join(out, PLAN_FILE), {"schema": PLAN_SCHEMA, "topto_version": __version__,
+                                              "config": fields})
+
+
+def resume_config(run_dir: str) -> PlanConfig:
+    """The configuration recorded in ``run_dir`` (by an earlier ``plan``), to run it again there.
+
+    Every stage is seeded, so the rerun repeats the recorded runs exactly; a plant
+    that hands trajectories out (``replay``) reads the measurements already given and
+    goes on from the first one missing.
+    """
+    from .mismatch import MismatchProfile
+
+    where = os.path.join(run_dir, PLAN_FILE)
+    if not os.path.isdir(run_dir):
+        raise ConfigError(f"--resume {run_dir}: no such run directory")
+    text = read_text(where, "run configuration", ConfigError)
+    try:
+        record = json.loads(text)
+        schema, fields = record["schema"], dict(record["config"])
+    except (ValueError, KeyError, TypeError):
+        raise ConfigError(f"--resume {run_dir}: {PLAN_FILE} is not a topto run configuration") from None
+    if schema != PLAN_SCHEMA:
+        raise ConfigError(f"--resume {run_dir}: written by topto {record.get('topto_version', '?')} "
+                          f"(schema {schema}); this topto reads schema {PLAN_SCHEMA}")
+    known = {f.name for f in dataclasses.fields(PlanConfig)}
+    if set(fields) - known:
+        raise ConfigError(f"--resume {run_dir}: unknown keys {sorted(set(fields) - known)} in {PLAN_FILE}")
+    if fields.get("grid") is not None:
+        fields["grid"] = tuple(fields["grid"])
+    if isinstance(fields.get("mismatch"), dict):
+        try:
+            fields["mismatch"] = MismatchProfile(**fields["mismatch"]["profile"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"--resume {run_dir}: bad mismatch profile in {PLAN_FILE} ({exc})") from None
+    fields["out"] = run_dir
+    return PlanConfig(**fields)
+
+
 def _prepare_out(out: str | None) -> str:
     """Create the run directory before any work, so a bad --out fails at once."""
     if out is None:
@@ -297,7 +363,8 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     _options(plant_factory, config.plant_options, "plant", config.plant)
     for key in RESERVED_PLANT_OPTIONS:
         if key in config.plant_options:
-            raise ConfigError(f"'{key}' is not a plant option: use --{key.replace('_', '-')}")
+            how = "topto sets it (--out)" if key == "run_dir" else f"use --{key.replace('_', '-')}"
+            raise ConfigError(f"'{key}' is not a plant option: {how}")
     takes = _keywords(plant_factory)
     takes_mismatch = takes is None or "mismatch" in takes
     if config.mismatch is not None and not takes_mismatch:
@@ -319,13 +386,13 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 100_000:
         raise ConfigError(f"max interactions must be an integer in [1, 100000], got {runs!r}")
     out = _prepare_out(config.out)
+    _write_plan_file(out, config)
 
     say(f"loading robot {config.robot}")
     robot = load_robot(config.robot, reg)
     limits = resolve_limits(robot, config.velocity, config.acceleration, config.torque)
     say(f"building path {config.path}")
-    path_kwargs = {"file": path_file} if path_file else {}
-    path = _create(path_factory, "path", path_name, reg, robot, **path_kwargs)
+    path = _create(path_factory, "path", path_name, reg, robot, **({"file": path_file} if path_file else {}))
     if path.dof != robot.dof:
         raise ConfigError(f"path {path_name} has {path.dof} joints, robot {robot.name} has {robot.dof}")
     grid = config.grid or tuple(path.default_grid)
@@ -402,7 +469,7 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     with _create(plant_factory, "plant", config.plant, reg, robot=robot,
                  control_period=config.control_period, seed=config.seed,
                  torque_limit=limits["torque"], velocity_limit=limits["velocity"],
-                 **plant_kwargs) as plant:
+                 run_dir=out, **plant_kwargs) as plant:
         summary["plant_info"] = plant.describe()
         summary["plant_model_files"] = [os.path.basename(f) for f in plant.save_model(out)]
         loop = _Loop(out, summary, robot, limits, plant, config.plant, marking, on_interaction)
@@ -502,6 +569,9 @@ class _Loop:
         t0 = time.perf_counter()
         try:
             measurement = self.plant.execute(trajectory)
+        except MeasurementPending as exc:
+            self._stop(f"run {k}: {exc}", "awaiting-measurement")
+            raise MeasurementPending(f"run {k}: {exc}; then continue with: topto plan --resume {self.out}") from None
         except ToptoError as exc:
             self._stop(f"run {k}: {exc}", "plant-failed")
             raise PlantError(f"run {k} on plant '{self.plant_name}' failed: {exc} "
@@ -520,9 +590,7 @@ class _Loop:
     def _record(self, step: Interaction, trajectory, sample, measurement):
         folder = os.path.join(self.out, "interactions", f"{step.k:03d}")
         names = self.robot.joint_names
-        write_csv(os.path.join(folder, "trajectory.csv"),
-                  [("t", sample.t), ("s", sample.s), ("sd", sample.sd), ("sdd", sample.sdd),
-                   ("q", sample.q), ("qd", sample.qd), ("qdd", sample.qdd)], names)
+        write_csv(os.path.join(folder, "trajectory.csv"), trajectory_columns(sample), names)
         reference = trajectory.at(measurement.t)
         write_csv(os.path.join(folder, "measurement.csv"),
                   [("t", measurement.t), ("segment", reference.segment), ("q", measurement.q),
@@ -591,8 +659,6 @@ def _write_step1(out, summary, problem, path, sample, robot):
     q, dq, ddq = path.derivatives(problem.grid.s)
     write_csv(os.path.join(out, "path.csv"),
               [("s", problem.grid.s), ("q", q), ("dq", dq), ("ddq", ddq)], joint_names)
-    write_csv(os.path.join(out, "trajectory.csv"),
-              [("t", sample.t), ("s", sample.s), ("sd", sample.sd), ("sdd", sample.sdd),
-               ("q", sample.q), ("qd", sample.qd), ("qdd", sample.qdd)], joint_names)
+    write_csv(os.path.join(out, "trajectory.csv"), trajectory_columns(sample), joint_names)
     atomic_write(os.path.join(out, "robot.urdf"), robot.urdf_xml)
     write_json(os.path.join(out, "summary.json"), summary)

@@ -62,8 +62,13 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def write_csv(path: str, columns: list[tuple[str, np.ndarray]], joint_names) -> None:
+def write_csv(path: str, columns: list[tuple[str, np.ndarray]], joint_names, fmt: str = "%.10g") -> None:
     """Write named columns; a 2-D block ``(K, dof)`` expands to ``<name>_<joint>`` columns."""
+    atomic_write(path, csv_text(columns, joint_names, fmt))
+
+
+def csv_text(columns: list[tuple[str, np.ndarray]], joint_names, fmt: str = "%.10g") -> str:
+    """The text :func:`write_csv` writes (one header row; ``%.17g`` keeps every bit of a float)."""
     header, blocks = [], []
     for name, values in columns:
         values = np.asarray(values, dtype=float)
@@ -76,8 +81,15 @@ def write_csv(path: str, columns: list[tuple[str, np.ndarray]], joint_names) -> 
     table = np.hstack(blocks)
     buf = io.StringIO()
     buf.write(",".join(header) + "\n")
-    np.savetxt(buf, table, delimiter=",", fmt="%.10g")
-    atomic_write(path, buf.getvalue())
+    np.savetxt(buf, table, delimiter=",", fmt=fmt)
+    return buf.getvalue()
+
+
+def trajectory_columns(sample) -> list[tuple[str, np.ndarray]]:
+    """The columns of a ``trajectory.csv``: ``t, s, sd, sdd, q_…, qd_…, qdd_…`` of a
+    :class:`~topto.trajectory.TrajectorySample` [s, -, 1/s, 1/s², rad, rad/s, rad/s²]."""
+    return [("t", sample.t), ("s", sample.s), ("sd", sample.sd), ("sdd", sample.sdd),
+            ("q", sample.q), ("qd", sample.qd), ("qdd", sample.qdd)]
 
 
 def new_run_dir(base: str = "runs", label: str = "plan") -> str:

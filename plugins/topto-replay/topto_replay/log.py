@@ -1,0 +1,67 @@
+"""Reading and checking a measured-torque log (``torques.csv``, format in :mod:`topto_replay.plant`)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from topto.errors import PlantError, read_text
+
+__all__ = ["read_torque_log"]
+
+#: Torques above this multiple of the limit mean the log is not in N·m (mN·m, raw counts…).
+UNIT_FACTOR = 20.0
+
+
+def read_torque_log(path: str, joint_names, duration: float, max_gap_s: float, torque_limit=None,
+                    period: float = 1e-3):
+    """``(t [s], tau [N·m] (K, dof), q [rad] (K, dof) or None)`` from the log at ``path``.
+
+    Every problem is a one-line :class:`~topto.errors.PlantError` naming the file and
+    what is wrong: missing columns, non-numbers, NaN, times that do not increase,
+    a log that does not cover ``[0, duration]`` or has a gap over ``max_gap_s``,
+    torques over 20× ``torque_limit`` (wrong unit).
+    """
+    text = read_text(path, "torque log", PlantError)
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if len(lines) < 3:
+        raise PlantError(f"{path}: a torque log needs a header and at least 2 samples")
+    header = [h.strip() for h in lines[0].split(",")]
+    column = {name: i for i, name in enumerate(header)}
+    missing = [c for c in ["t", *(f"tau_{j}" for j in joint_names)] if c not in column]
+    if missing:
+        raise PlantError(f"{path}: missing column(s) {', '.join(missing)} (header: {','.join(header)})")
+    rows = []
+    for number, line in enumerate(lines[1:], start=2):
+        cells = line.split(",")
+        if len(cells) != len(header):
+            raise PlantError(f"{path}: row {number} has {len(cells)} values, the header {len(header)}")
+        try:
+            rows.append([float(c) for c in cells])
+        except ValueError:
+            raise PlantError(f"{path}: row {number} has a value that is not a number") from None
+    table = np.array(rows)
+    if not np.all(np.isfinite(table)):
+        row, col = np.argwhere(~np.isfinite(table))[0]
+        raise PlantError(f"{path}: row {row + 2}, column {header[col]} is not finite")
+    t = table[:, column["t"]]
+    tau = table[:, [column[f"tau_{j}"] for j in joint_names]]
+    positions = [f"q_{j}" for j in joint_names]
+    q = table[:, [column[c] for c in positions]] if all(c in column for c in positions) else None
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        row = int(np.argmax(steps <= 0)) + 3
+        raise PlantError(f"{path}: times must increase (row {row}); t is in seconds from the first setpoint")
+    if t[0] > period + 1e-9 or t[0] < -period - 1e-9 or t[-1] < duration - period - 1e-9:
+        raise PlantError(f"{path}: the log covers t = {t[0]:.4g}…{t[-1]:.4g} s, the trajectory "
+                         f"0…{duration:.4g} s (t in seconds from the first setpoint)")
+    if steps.max() > max_gap_s + 1e-12:
+        at = int(np.argmax(steps))
+        raise PlantError(f"{path}: {steps[at]:.4g} s without a sample after t = {t[at]:.4g} s "
+                         f"(max_gap_s {max_gap_s:g}): a violation there would go unseen")
+    if torque_limit is not None:
+        ratio = np.max(np.abs(tau), axis=0) / np.asarray(torque_limit, dtype=float)
+        worst = int(np.argmax(ratio))
+        if ratio[worst] > UNIT_FACTOR:
+            raise PlantError(f"{path}: tau_{joint_names[worst]} reaches {ratio[worst]:.3g}× its limit: "
+                             f"is the log in N·m?")
+    return t, tau, q

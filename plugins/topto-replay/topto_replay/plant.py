@@ -1,0 +1,148 @@
+"""``replay``: a plant for a real robot without a driver integration, by file exchange.
+
+For each run the plant writes the trajectory to a folder and waits for the
+measured-torque log the user records on the robot; it checks the log and hands
+it to the interaction loop as the measurement. When the log is not there (after
+``wait_s``), the run stops with :class:`~topto.errors.MeasurementPending` and
+``topto plan --resume DIR`` goes on once the file is written.
+
+Files, in ``<run directory>/replay/run-<k>/`` (k = 000 is step 1's trajectory):
+
+``trajectory.csv`` (written by topto)
+    ``t, s, sd, sdd, q_<joint>…, qd_<joint>…, qdd_<joint>…`` at the control period,
+    t from 0 at the first setpoint [s, -, 1/s, 1/s², rad, rad/s, rad/s²]. Send q(t)
+    (and q̇, q̈ if your controller takes feedforward) to the robot at that period.
+``timelaw.csv`` (written by topto)
+    ``s, sd``: the time law at the grid columns, the exact trajectory the samples
+    come from (with the path, it rebuilds :class:`~topto.trajectory.Trajectory`).
+``torques.csv`` (written by you)
+    The log of that run: a header, then one row per sample, comma-separated:
+    ``t`` [s] from the first setpoint, ``tau_<joint>`` [N·m] for every joint (the
+    measured joint torque: motor current × torque constant × gear ratio, or a torque
+    sensor), optionally ``q_<joint>`` [rad] measured positions. Column order is free;
+    other columns are ignored. Samples may come at any rate, but must cover the
+    whole trajectory with no gap longer than ``max_gap_s``.
+
+A rerun (``--resume``) writes each trajectory again and refuses to go on if it
+differs from the one already handed out: the log on disk would then not belong
+to it.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from topto.errors import ConfigError, MeasurementPending, PlantError
+from topto.measurement import Measurement
+from topto.plants.base import Plant, check_period_and_seed
+from topto.rundir import atomic_write, csv_text, trajectory_columns, write_csv
+
+from .log import read_torque_log
+
+__all__ = ["ReplayPlant"]
+
+
+class ReplayPlant(Plant):
+    """Trajectories out as files, measured torques in as files.
+
+    Args:
+        robot: The robot (joint names and order of every file).
+        control_period: Period of the trajectory samples written [s].
+        seed: Unused (a real robot has its own noise); kept for the plant contract.
+        run_dir: The run directory (set by ``topto plan``); files go to ``run_dir/replay``.
+        exchange_dir: Folder to use instead of ``run_dir/replay``.
+        wait_s: How long to wait for each log before stopping [s] (0: do not wait).
+        poll_s: How often to look for the log while waiting [s].
+        max_gap_s: Longest allowed gap between logged samples [s] (default: 5 periods).
+        max_position_error: Largest |q_logged − q_reference| accepted [rad]: above it
+            the log is not of this trajectory (or the robot did not follow it).
+        torque_limit: Per-joint limits [N·m]; a log with torques over 20× them is
+            refused as being in the wrong unit.
+    """
+
+    name = "replay"
+
+    def __init__(self, robot, *, control_period: float = 1e-3, seed: int = 0, run_dir: str | None = None,
+                 exchange_dir: str | None = None, wait_s: float = 0.0, poll_s: float = 0.5,
+                 max_gap_s: float | None = None, max_position_error: float = 0.05, torque_limit=None):
+        self.control_period, self.seed = check_period_and_seed(self.name, control_period, seed)
+        folder = exchange_dir or (os.path.join(run_dir, "replay") if run_dir else None)
+        if not folder:
+            raise ConfigError("replay plant: needs a run directory (topto plan sets it) or exchange_dir")
+        for key, value in (("wait_s", wait_s), ("poll_s", poll_s), ("max_position_error", max_position_error),
+                           ("max_gap_s", 5 * self.control_period if max_gap_s is None else max_gap_s)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1e7 \
+                    or (key != "wait_s" and value == 0):
+                raise ConfigError(f"replay plant: {key} must be a number > 0 [s or rad], got {value!r}")
+        self.robot = robot
+        self.folder = os.path.abspath(folder)
+        self.wait_s, self.poll_s = float(wait_s), float(poll_s)
+        self.max_gap_s = 5 * self.control_period if max_gap_s is None else float(max_gap_s)
+        self.max_position_error = float(max_position_error)
+        self.torque_limit = None if torque_limit is None else np.asarray(torque_limit, dtype=float)
+        self._runs = 0
+        self._closed = False
+
+    def run_folder(self, k: int) -> str:
+        """Where run ``k``'s files are."""
+        return os.path.join(self.folder, f"run-{k:03d}")
+
+    def execute(self, trajectory) -> Measurement:
+        if self._closed:
+            raise ConfigError("replay plant is closed")
+        if trajectory.path.dof != self.robot.dof:
+            raise ConfigError(f"trajectory has {trajectory.path.dof} joints, the robot {self.robot.dof}")
+        k = self._runs
+        folder = self.run_folder(k)
+        sent = os.path.join(folder, "trajectory.csv")
+        self._hand_out(trajectory, folder, sent)
+        log = os.path.join(folder, "torques.csv")
+        deadline = time.monotonic() + self.wait_s
+        while not os.path.exists(log) and time.monotonic() < deadline:
+            time.sleep(min(self.poll_s, max(deadline - time.monotonic(), 0.0)))
+        if not os.path.exists(log):
+            raise MeasurementPending(f"run the trajectory in {sent} on the robot and write its torque log "
+                                     f"to {log}")
+        t, tau, q = read_torque_log(log, self.robot.joint_names, trajectory.duration, self.max_gap_s,
+                                    self.torque_limit, self.control_period)
+        reference = trajectory.at(np.clip(t, 0.0, trajectory.duration)).q
+        logged = q is not None
+        if logged:
+            error = reference - q
+            worst = np.unravel_index(np.argmax(np.abs(error)), error.shape)
+            if abs(error[worst]) > self.max_position_error:
+                raise PlantError(f"{log}: {self.robot.joint_names[worst[1]]} is {error[worst]:+.4g} rad off the "
+                                 f"trajectory at t = {t[worst[0]]:.4g} s (max_position_error "
+                                 f"{self.max_position_error:g}): is this the log of {sent}?")
+        else:
+            q, error = reference, np.zeros_like(reference)
+        self._runs += 1
+        return Measurement(t=t, q=q, tau=tau, info={
+            "plant": self.name, "log": log, "positions": "logged" if logged else "reference",
+            "tracking_error_max": np.max(np.abs(error), axis=0).tolist(),
+            "tracking_error_rms": np.sqrt(np.mean(error ** 2, axis=0)).tolist()})
+
+    def _hand_out(self, trajectory, folder: str, sent: str) -> None:
+        """Write the run's trajectory files, or check they are the ones already handed out."""
+        text = csv_text(trajectory_columns(trajectory.sample(self.control_period)), self.robot.joint_names)
+        if os.path.exists(sent):
+            with open(sent, encoding="utf-8") as f:
+                if f.read() != text:
+                    raise PlantError(f"{sent} differs from the trajectory this run would send: the folder "
+                                     f"belongs to another configuration or topto version")
+            return
+        os.makedirs(folder, exist_ok=True)
+        write_csv(os.path.join(folder, "timelaw.csv"), [("s", trajectory.s), ("sd", trajectory.sd)],
+                  self.robot.joint_names, fmt="%.17g")      # every bit: it rebuilds the trajectory
+        atomic_write(sent, text)
+
+    def describe(self) -> dict:
+        return {"name": self.name, "control_period": self.control_period, "exchange_dir": self.folder,
+                "wait_s": self.wait_s, "max_gap_s": self.max_gap_s,
+                "max_position_error": self.max_position_error}
+
+    def close(self) -> None:
+        self._closed = True

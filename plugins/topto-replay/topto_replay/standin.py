@@ -1,0 +1,73 @@
+"""``topto replay-answer DIR``: answer a replay run's pending trajectories with a simulated robot.
+
+A stand-in for the person at the robot, to try the file-exchange flow (and for
+topto's CI): for every ``replay/run-<k>/`` without a ``torques.csv`` it rebuilds
+the trajectory from ``timelaw.csv`` and the run's path, checks it is the one in
+``trajectory.csv``, executes it on a simulated plant (MuJoCo with the ``default``
+mismatch unless told otherwise) and writes the log in the documented format.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+
+import numpy as np
+
+from topto.errors import ConfigError, read_text
+from topto.rundir import csv_text, trajectory_columns, write_csv
+
+__all__ = ["answer_pending"]
+
+
+def answer_pending(run_dir: str, plant: str = "mujoco", mismatch: str = "default", seed: int = 0) -> list[str]:
+    """Write ``torques.csv`` for each pending run of ``run_dir`` from a simulated plant; return them."""
+    from topto.pipeline import _create, load_path, resolve_limits, resume_config
+    from topto.plugins import get_registry
+    from topto.robot import load_robot
+    from topto.trajectory import Trajectory
+
+    if plant == "replay":
+        raise ConfigError("replay-answer needs a simulated plant (mujoco, pybullet, pinocchio)")
+    config = resume_config(run_dir)
+    registry = get_registry()
+    robot = load_robot(config.robot, registry)
+    path = load_path(config, robot, registry)
+    limits = resolve_limits(robot, config.velocity, config.acceleration, config.torque)
+    written = []
+    for folder in sorted(glob.glob(os.path.join(run_dir, "replay", "run-*"))):
+        log = os.path.join(folder, "torques.csv")
+        if os.path.exists(log):
+            continue
+        law = np.loadtxt(os.path.join(folder, "timelaw.csv"), delimiter=",", skiprows=1, ndmin=2)
+        trajectory = Trajectory(path, law[:, 0], law[:, 1])
+        sent = read_text(os.path.join(folder, "trajectory.csv"), "replay trajectory", ConfigError)
+        if csv_text(trajectory_columns(trajectory.sample(config.control_period)), robot.joint_names) != sent:
+            raise ConfigError(f"{folder}: timelaw.csv does not give trajectory.csv (edited by hand?)")
+        k = int(os.path.basename(folder).split("-")[1])
+        with _create(registry.get("plant", plant), "plant", plant, registry, robot=robot,
+                     control_period=config.control_period, seed=seed + k, mismatch=mismatch,
+                     torque_limit=limits["torque"], velocity_limit=limits["velocity"]) as sim:
+            m = sim.execute(trajectory)
+        write_csv(log, [("t", m.t), ("tau", m.tau), ("q", m.q)], robot.joint_names)
+        written.append(log)
+    return written
+
+
+def register(cli) -> None:
+    """Add ``topto replay-answer`` to the command line."""
+    import typer
+
+    from topto.cli import reports_errors
+
+    @cli.command("replay-answer")
+    @reports_errors
+    def replay_answer(
+        run_dir: str = typer.Argument(..., help="Run directory of a `topto plan --plant replay` run."),
+        plant: str = typer.Option("mujoco", help="Simulated plant standing in for the robot."),
+        mismatch: str = typer.Option("default", help="Its mismatch profile."),
+        seed: int = typer.Option(0, help="Seed of its sensor noise (+ the run number)."),
+    ):
+        """Answer the pending replay runs of RUN_DIR with a simulated robot (to try the flow)."""
+        for log in answer_pending(run_dir, plant, mismatch, seed):
+            typer.echo(f"wrote {log}")
