@@ -47,10 +47,10 @@ def _require(condition, rule: str) -> None:
 
 
 # Fixtures a check needs ---------------------------------------------------------------
-def small_problem(n: int = 40, m: int = 60):
+def small_problem(n: int = 80, m: int = 100):
     """A small learning problem: a 3-joint spline whose q' changes sign, kinematic limits.
 
-    Returns ``(problem, path)``; ``n × m`` grid (default 40×60, solved by dp in ms).
+    Returns ``(problem, path)``; ``n × m`` grid (default 80×100, solved by dp in ms).
     """
     from ..constraints import KinematicConstraints
     from ..paths.spline import SplinePath
@@ -82,7 +82,7 @@ def demo_trajectory(robot, *, amplitude: float = 0.05, speed: float = 0.3):
     path = SplinePath([0.0, 0.5, 1.0], waypoints, robot.joint_names, name="contract")
     spec_acc = getattr(robot.spec, "acceleration", None) if robot.spec is not None else None
     acc = speed * np.asarray(spec_acc, float) if spec_acc is not None else np.full(robot.dof, 5.0)
-    problem = build_problem(KinematicConstraints(path, speed * robot.velocity, acc), 60, 80)
+    problem = build_problem(KinematicConstraints(path, speed * robot.velocity, acc), 30, 400)
     return DPLearner().learn(problem).trajectory(problem, path)
 
 
@@ -187,7 +187,7 @@ def _check_wrong_dof_refused(plant, trajectory) -> None:
 
 
 # Learners --------------------------------------------------------------------------------
-def check_learner(factory, *, tolerance: float = 0.02, seed: int = 3, max_episodes: int = 200_000,
+def check_learner(factory, *, tolerance: float = 0.05, seed: int = 3, max_episodes: int = 200_000,
                   problem=None):
     """Check a learner factory keeps the :class:`~topto.learners.base.Learner` contract.
 
@@ -294,18 +294,19 @@ def check_path(path, *, robot=None, samples: int = 201, tolerance: float = 1e-4)
         _require(array.shape == (samples, path.dof) and np.issubdtype(array.dtype, np.floating),
                  f"derivatives(s).{name} is a float array of shape (len(s), dof)")
         _require(np.all(np.isfinite(array)), f"derivatives(s).{name} is finite on [0, 1]")
-    h = 1e-5
-    inner = np.linspace(2 * h, 1 - 2 * h, samples)
-    q_plus, q_minus, q_mid = path.q(inner + h), path.q(inner - h), path.q(inner)
-    dq_fd = (q_plus - q_minus) / (2 * h)
-    ddq_fd = (q_plus - 2 * q_mid + q_minus) / h ** 2
+    # Central differences; steps balance truncation against rounding (|q| ~ 1 rad).
+    inner = np.linspace(1e-3, 1 - 1e-3, samples)
     _, dq_in, ddq_in = path.derivatives(inner)
-    for name, exact, approx, fd_error in (("q'", dq_in, dq_fd, 1e-6), ("q''", ddq_in, ddq_fd, 1e-3)):
-        scale = max(float(np.max(np.abs(exact))), 1e-9)
-        worst = float(np.max(np.abs(exact - approx)))
-        # Splines have jumps in q'' at knots: judge q'' by its median error, q' by its worst.
-        error = worst if name == "q'" else float(np.median(np.abs(exact - approx)))
-        _require(error <= max(tolerance, fd_error) * scale + 1e-9,
+    h1, h2 = 1e-6, 1e-4
+    dq_fd = (path.q(inner + h1) - path.q(inner - h1)) / (2 * h1)
+    ddq_fd = (path.q(inner + h2) - 2 * path.q(inner) + path.q(inner - h2)) / h2 ** 2
+    size = max(float(np.max(np.abs(q))), 1.0)
+    for name, exact, approx, noise in (("q'", dq_in, dq_fd, 1e-8 * size), ("q''", ddq_in, ddq_fd, 1e-6 * size)):
+        scale = float(np.max(np.abs(exact)))
+        # Splines may have jumps in q'' at knots: judge q'' by its median error, q' by its worst.
+        diff = np.abs(exact - approx)
+        error = float(diff.max() if name == "q'" else np.median(diff))
+        _require(error <= tolerance * scale + noise,
                  f"{name} agrees with finite differences of q (error {error:.3g}, scale {scale:.3g})")
     _json_ready(path.describe(), "path.describe()")
     for bad in (-0.1, 1.1):

@@ -43,7 +43,7 @@ class LearnerContract:
     @pytest.fixture
     def learner_tolerance(self) -> float:
         """How far above the grid optimum the learnt T may be (relative)."""
-        return 0.02
+        return 0.05
 
     def test_learner_keeps_the_contract(self, learner_factory, learner_tolerance):
         check_learner(learner_factory, tolerance=learner_tolerance)

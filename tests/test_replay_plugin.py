@@ -1,0 +1,147 @@
+"""The replay plugin: file exchange with a real robot, `--resume`, and every bad log refused.
+
+A simulated plant (MuJoCo, `default` mismatch) stands in for the person at the robot
+(`topto replay-answer`); everything else is the real command line in real processes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("topto_replay", reason="the replay plugin is not installed (pip install -e plugins/topto-replay)")
+
+from topto_replay.log import read_torque_log  # noqa: E402
+
+from topto.errors import MeasurementPending, PlantError, ToptoError  # noqa: E402
+
+
+def topto(*args):
+    """The command line in a process of its own, with installed plugins (tests load built-ins only)."""
+    env = {k: v for k, v in os.environ.items() if k != "TOPTO_DISABLE_PLUGIN_AUTOLOAD"}
+    return subprocess.run([sys.executable, "-m", "topto.cli", *args], capture_output=True, text=True, env=env)
+
+
+def test_plan_waits_for_each_log_and_resume_goes_on_to_a_violation_free_run(tmp_path):
+    run = str(tmp_path / "run")
+    first = topto("plan", "--plant", "replay", "--path", "line", "--learner", "dp", "--out", run)
+    assert first.returncode == 3, first.stderr
+    assert "waiting for a measurement" in first.stderr and f"topto plan --resume {run}" in first.stderr
+    assert len([ln for ln in first.stderr.splitlines() if ln.strip()]) == 1
+    summary = json.load(open(os.path.join(run, "summary.json")))
+    assert summary["final"]["status"] == "awaiting-measurement" and summary["interactions"] == []
+    header = open(os.path.join(run, "replay", "run-000", "trajectory.csv")).readline().strip().split(",")
+    assert header[:4] == ["t", "s", "sd", "sdd"] and "q_joint1" in header and "qdd_joint6" in header
+    for _ in range(6):
+        answer = topto("replay-answer", run)
+        assert answer.returncode == 0 and "torques.csv" in answer.stdout, answer.stderr
+        resumed = topto("plan", "--resume", run, "--json")
+        if resumed.returncode == 0:
+            break
+        assert resumed.returncode == 3, resumed.stderr
+    summary = json.loads(resumed.stdout)
+    assert summary["final"]["status"] == "violation-free" and summary["final"]["violations"] == 0
+    runs = summary["interactions"]
+    assert runs[0]["violations"] > 0 and len(runs) == len(os.listdir(os.path.join(run, "replay")))
+    # The same numbers as running the loop on that plant directly (same seeds, same profile).
+    direct = topto("plan", "--plant", "mujoco", "--path", "line", "--learner", "dp",
+                   "--out", str(tmp_path / "direct"), "--json")
+    reference = json.loads(direct.stdout)["interactions"]
+    assert [r["T"] for r in runs] == [r["T"] for r in reference]
+    assert runs[0]["max_torque_ratio"] == pytest.approx(reference[0]["max_torque_ratio"], abs=1e-8)
+
+
+def test_a_resume_with_a_different_trajectory_is_refused(tmp_path):
+    run = str(tmp_path / "run")
+    topto("plan", "--plant", "replay", "--path", "line", "--learner", "dp", "--out", run)
+    sent = os.path.join(run, "replay", "run-000", "trajectory.csv")
+    with open(sent, "a") as f:
+        f.write("1e3" + ",0" * 21 + "\n")
+    proc = topto("plan", "--resume", run)
+    assert proc.returncode == 2 and "differs from the trajectory this run would send" in proc.stderr
+
+
+@pytest.mark.parametrize("args, message", [
+    (["plan", "--resume", "/nonexistent/run"], "no such run directory"),
+    (["plan", "--resume", "/tmp", "--seed", "3"], "drop --seed"),
+    (["plan", "--resume", "RUN", "--torque-limit", "1,2,3,4,5,6"], "drop --torque-limit"),
+])
+def test_resume_errors_are_one_line(tmp_path, args, message):
+    args = [str(tmp_path) if a == "RUN" else a for a in args]
+    proc = topto(*args)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and message in lines[0], proc.stderr
+
+
+def test_resume_refuses_a_folder_without_a_run_configuration(tmp_path):
+    proc = topto("plan", "--resume", str(tmp_path))
+    assert proc.returncode == 2 and "run configuration not found" in proc.stderr
+
+
+JOINTS = ("j1", "j2")
+
+
+def _log(tmp_path, header, rows):
+    target = tmp_path / "torques.csv"
+    target.write_text(",".join(header) + "\n" + "\n".join(",".join(str(v) for v in r) for r in rows) + "\n")
+    return str(target)
+
+
+GOOD = [(0.0, 1.0, 2.0), (0.001, 1.1, 2.1), (0.002, 1.2, 2.2)]
+
+
+@pytest.mark.parametrize("header, rows, message", [
+    (["t", "tau_j1"], [(0, 1), (0.001, 1), (0.002, 1)], "missing column(s) tau_j2"),
+    (["t", "tau_j1", "tau_j2"], [(0, 1, "x"), (0.001, 1, 2), (0.002, 1, 2)], "not a number"),
+    (["t", "tau_j1", "tau_j2"], [(0, 1, "nan"), (0.001, 1, 2), (0.002, 1, 2)], "column tau_j2 is not finite"),
+    (["t", "tau_j1", "tau_j2"], [(0, 1, 2), (0.002, 1, 2), (0.001, 1, 2)], "times must increase"),
+    (["t", "tau_j1", "tau_j2"], [(0, 1, 2), (0.0005, 1, 2)], "covers t = 0…0.0005 s"),
+    (["t", "tau_j1", "tau_j2"], [(0, 1, 2), (0.0015, 1, 2), (0.0021, 1, 2), (0.002, 1, 2)], "increase"),
+    (["t", "tau_j1", "tau_j2"], [(0, 1, 2), (1.0, 1, 2), (1.001, 1, 2), (1.002, 1, 2)], "without a sample"),
+    (["t", "tau_j1", "tau_j2"], [(0, 1000, 2), (0.001, 1, 2), (0.002, 1, 2)], "is the log in N·m"),
+    (["t", "tau_j1", "tau_j2"], [(0, 1, 2, 3), (0.001, 1, 2), (0.002, 1, 2)], "row 2 has 4 values"),
+])
+def test_bad_torque_logs_are_one_line_errors(tmp_path, header, rows, message):
+    path = _log(tmp_path, header, rows)
+    duration = 1.002 if "without a sample" in message else 0.002
+    with pytest.raises(PlantError) as info:
+        read_torque_log(path, JOINTS, duration, max_gap_s=0.005, torque_limit=[10.0, 10.0])
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_good_log_reads_in_any_column_order_with_extra_columns(tmp_path):
+    path = _log(tmp_path, ["tau_j2", "current", "t", "tau_j1"], [(r[2], 0.5, r[0], r[1]) for r in GOOD])
+    t, tau, q = read_torque_log(path, JOINTS, 0.002, max_gap_s=0.005)
+    assert np.allclose(t, [0, 0.001, 0.002]) and np.allclose(tau[:, 0], [1.0, 1.1, 1.2]) and q is None
+
+
+def test_a_log_of_another_trajectory_is_refused(robot, tmp_path):
+    """Logged positions far from the reference: the log does not belong to this trajectory."""
+    from topto_replay.plant import ReplayPlant
+
+    from topto.rundir import write_csv
+    from topto.testing import demo_trajectory
+
+    trajectory = demo_trajectory(robot)
+    plant = ReplayPlant(robot, exchange_dir=str(tmp_path))
+    with pytest.raises(MeasurementPending):
+        plant.execute(trajectory)
+    ref = trajectory.sample(1e-3)
+    write_csv(os.path.join(plant.run_folder(0), "torques.csv"),
+              [("t", ref.t), ("tau", np.zeros_like(ref.q)), ("q", ref.q + 0.2)], robot.joint_names)
+    with pytest.raises(PlantError, match="rad off the trajectory"):
+        plant.execute(trajectory)
+
+
+def test_replay_options_are_checked(robot):
+    from topto_replay.plant import ReplayPlant
+
+    with pytest.raises(ToptoError, match="needs a run directory"):
+        ReplayPlant(robot)
+    with pytest.raises(ToptoError, match="max_gap_s must be a number > 0"):
+        ReplayPlant(robot, exchange_dir="/tmp/x", max_gap_s=0)

@@ -1,0 +1,144 @@
+"""topto.testing catches what it promises to catch: each rule is broken once by a test fake."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from topto.learners.base import Learner, LearnResult
+from topto.learners.dp import DPLearner
+from topto.measurement import Measurement
+from topto.paths.spline import SplinePath
+from topto.plants.base import SimulatedPlant
+from topto.plants.pinocchio_plant import PinocchioPlant
+from topto.testing import (ContractError, LearnerContract, PathContract, PlantContract, check_learner,
+                           check_path, check_plant, demo_trajectory, small_problem)
+
+
+class FakeBrokenPlant(SimulatedPlant):
+    """Test fake: the nominal model's torques, broken in the way ``flaw`` names."""
+
+    name = "fake-broken"
+
+    def __init__(self, robot, flaw=None):
+        self.robot, self.dof, self.flaw = robot, robot.dof, flaw
+        self.control_period = 1e-3
+        self._inner = PinocchioPlant(robot)
+
+    def execute(self, trajectory):
+        if self.flaw != "runs-when-closed":
+            ref, _ = self._begin(trajectory)
+        else:
+            ref = trajectory.sample(self.control_period)
+        tau = self._inner.execute(trajectory).tau.copy()
+        t, q = ref.t, ref.q
+        if self.flaw == "nan":
+            tau[len(tau) // 2, 1] = np.nan
+        elif self.flaw == "unseeded":
+            tau += np.random.default_rng().normal(size=tau.shape)
+        elif self.flaw == "short":
+            t, q, tau = t[: len(t) // 2], q[: len(t) // 2], tau[: len(t) // 2]
+        elif self.flaw == "off-path":
+            q = q + 0.2
+        return Measurement(t=t, q=q, tau=tau)
+
+
+@pytest.mark.parametrize("flaw, rule", [
+    ("nan", "finite"),
+    ("unseeded", "same seed"),
+    ("short", "cover the trajectory"),
+    ("off-path", "within 0.05 rad of the reference"),
+    ("runs-when-closed", "closed plant refuses"),
+])
+def test_check_plant_names_the_broken_rule(robot, flaw, rule):
+    trajectory = demo_trajectory(robot)
+    if flaw == "nan":
+        with pytest.raises(ValueError):     # Measurement itself refuses NaN
+            check_plant(FakeBrokenPlant(robot, flaw), trajectory)
+        return
+    with pytest.raises(ContractError, match=rule.replace("(", r"\(")):
+        check_plant(FakeBrokenPlant(robot, flaw), trajectory, factory=lambda: FakeBrokenPlant(robot, flaw))
+
+
+def test_check_plant_passes_a_good_plant(robot):
+    check_plant(FakeBrokenPlant(robot), factory=lambda: FakeBrokenPlant(robot))
+
+
+class FakeLearner(Learner):
+    """Test fake: dp's path, broken in the way ``flaw`` names."""
+
+    name = "fake-learner"
+
+    def __init__(self, flaw=None, seed=0):
+        self.flaw, self.seed = flaw, seed
+
+    def learn(self, problem, *, state=None, progress=None):
+        best = DPLearner().learn(problem)
+        path = best.path.copy()
+        if self.flaw == "jump":
+            path[5] = problem.grid.shape[1] - 1
+        if self.flaw == "slow":      # a feasible but slower path: the lowest velocity everywhere
+            path = _slowest(problem)
+        if self.flaw == "random":
+            path = _slowest(problem) if np.random.default_rng().random() < 0.5 else path
+        sd = problem.grid.sd[path]
+        T = float(np.sum(2 * np.diff(problem.grid.s) / (sd[1:] + sd[:-1])))
+        if self.flaw == "wrong-T":
+            T *= 0.9
+        return LearnResult(self.name, path, T, "converged")
+
+
+def _slowest(problem):
+    n = problem.grid.shape[0]
+    path = np.zeros(n, np.int64)
+    path[1:-1] = 1
+    return path
+
+
+@pytest.mark.parametrize("flaw, rule", [
+    ("jump", "is an allowed action"),
+    ("slow", "within 5.0% of the grid optimum"),
+    ("wrong-T", "is the path's time"),
+    ("random", "same seed gives the same path|within 5.0%"),
+])
+def test_check_learner_names_the_broken_rule(flaw, rule):
+    with pytest.raises(ContractError, match=rule):
+        for _ in range(8):      # "random" breaks determinism half of the time
+            check_learner(lambda seed=0: FakeLearner(flaw, seed))
+
+
+def test_check_learner_needs_relearning_to_avoid_marks():
+    """dp's path ignoring the marks would re-enter a marked state."""
+
+    class Stubborn(FakeLearner):
+        def learn(self, problem, *, state=None, progress=None):
+            if state is None:
+                first = DPLearner().learn(problem)
+                return LearnResult(self.name, first.path, first.T, "solved", state=first)
+            return state      # the old result, marks ignored
+
+    with pytest.raises(ContractError, match="feasible|avoids the state"):
+        check_learner(Stubborn)
+
+
+def test_check_path_catches_wrong_derivatives():
+    good = small_problem()[1]
+
+    class Doubled(SplinePath):
+        def derivatives(self, s):
+            q, dq, ddq = super().derivatives(s)
+            return q, 2 * dq, ddq
+
+    check_path(good)
+    bad = Doubled(np.linspace(0, 1, 21), good.q(np.linspace(0, 1, 21)), list(good.joint_names))
+    with pytest.raises(ContractError, match="q' agrees with finite differences"):
+        check_path(bad)
+
+
+def test_base_classes_run_the_checks(robot):
+    """What a plugin author gets by subclassing (the fixtures given by hand here)."""
+    PlantContract().test_plant_keeps_the_contract(lambda: FakeBrokenPlant(robot), None)
+    LearnerContract().test_learner_keeps_the_contract(lambda seed=0: FakeLearner(None, seed), 0.05)
+    PathContract().test_path_keeps_the_contract(small_problem()[1], None)
+    with pytest.raises(ContractError):
+        PlantContract().test_plant_keeps_the_contract(lambda: FakeBrokenPlant(robot, "short"), None)
