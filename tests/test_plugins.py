@@ -167,3 +167,37 @@ def test_builtins_keep_their_names_and_failing_commands_are_recorded():
 
     reg.add_commands(typer.Typer())                 # does not raise
     assert "register_commands failed: RuntimeError: broken plugin" in reg.plugins["takeover"].error
+
+
+def test_every_plugin_the_readme_installs_is_discovered_by_topto_plugins():
+    """The README's test command installs the plugins in plugins/; each must be listed, and ok.
+
+    Skipped outside CI when they are not installed; in CI (CI=true) a missing one fails."""
+    import json
+    import os
+    import re
+    import subprocess
+    import sys
+
+    root = os.path.join(os.path.dirname(__file__), os.pardir)
+    readme = open(os.path.join(root, "README.md"), encoding="utf-8").read()
+    folders = re.findall(r"-e plugins/([\w-]+)", readme.split("## Quick start")[1].split("##")[0])
+    assert sorted(folders) == sorted(d for d in os.listdir(os.path.join(root, "plugins"))
+                                     if os.path.isfile(os.path.join(root, "plugins", d, "pyproject.toml")))
+    env = {k: v for k, v in os.environ.items() if k != "TOPTO_DISABLE_PLUGIN_AUTOLOAD"}
+    proc = subprocess.run([sys.executable, "-m", "topto.cli", "plugins", "--json"], capture_output=True,
+                          text=True, env=env)
+    rows = {r["name"]: r for r in json.loads(proc.stdout)}
+    import importlib.metadata as md
+
+    for folder in folders:
+        try:
+            dist = md.distribution(folder)
+        except md.PackageNotFoundError:
+            if os.environ.get("CI", "").lower() == "true":
+                raise AssertionError(f"{folder} is not installed, though the README's test command installs it")
+            pytest.skip(f"{folder} is not installed (pip install -e plugins/{folder})")
+        names = [ep.name for ep in dist.entry_points if ep.group == "topto"]
+        assert names, folder
+        for name in names:
+            assert name in rows and rows[name]["error"] is None, (folder, rows.get(name))

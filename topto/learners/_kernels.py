@@ -17,18 +17,15 @@ the same stream: seeded runs are bit-for-bit repeatable.
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 
-# Compiled kernels go to the user's cache, not next to this file: an installed
-# (non-editable) topto would otherwise leave a __pycache__ folder in site-packages
-# that pip does not remove and that shadows a later editable install. Effective
-# only when numba is first imported here; NUMBA_CACHE_DIR set by the user wins.
-os.environ.setdefault("NUMBA_CACHE_DIR", os.path.join(
-    os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "topto", "numba"))
+# The kernels' random stream; imported before numba, since it sets numba's cache folder.
+from .rng import randint as _randint
+from .rng import seed_state
+from .rng import uniform as _uniform
 
-from numba import njit  # noqa: E402
+from numba import njit  # noqa: E402  (after .rng, see above)
 
 # ---------------------------------------------------------------------------
 # Action table
@@ -221,40 +218,6 @@ EV_DONE = 2
 
 MODE_SARSA = 0
 MODE_TOPTO = 1
-
-
-@njit(cache=True)
-def _next_u64(rng):
-    x = rng[0]
-    x ^= x >> np.uint64(12)
-    x ^= x << np.uint64(25)
-    x ^= x >> np.uint64(27)
-    rng[0] = x
-    return x * np.uint64(2685821657736338717)
-
-
-@njit(cache=True)
-def _uniform(rng):
-    return (_next_u64(rng) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-
-
-@njit(cache=True)
-def _randint(rng, n):
-    return min(int(_uniform(rng) * n), n - 1)
-
-
-@njit(cache=True)
-def seed_state(seed):
-    """A non-zero xorshift state from an integer seed (splitmix64 scrambling)."""
-    rng = np.empty(1, np.uint64)
-    z = np.uint64(seed) + np.uint64(0x9E3779B97F4A7C15)
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    z = z ^ (z >> np.uint64(31))
-    if z == np.uint64(0):
-        z = np.uint64(1)
-    rng[0] = z
-    return rng
 
 
 # The Q table and the per-state data live in one float64 array ``blk``: each state
