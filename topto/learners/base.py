@@ -11,7 +11,7 @@ import numpy as np
 from ..problem import PhaseProblem
 from ..trajectory import Trajectory
 
-__all__ = ["Learner", "LearnResult", "Progress"]
+__all__ = ["Learner", "LearnResult", "Progress", "reachable_column"]
 
 #: ``progress(done, total)``: episodes run so far and the episode cap.
 Progress = Callable[[int, int], None]
@@ -87,3 +87,14 @@ class Learner(abc.ABC):
     def params(self) -> dict:
         """JSON-ready hyper-parameters, written to ``summary.json``."""
         return {}
+
+
+def reachable_column(problem: PhaseProblem) -> int:
+    """The last column some sequence of actions from (0, 0) reaches (−1: the start is infeasible).
+
+    ``N − 1`` means the goal column is reached (not necessarily the goal state); a
+    learner can check it before spending episodes on a problem with no trajectory.
+    """
+    from . import _kernels as K
+
+    return int(K._forward_reach(problem.actions.lo, problem.actions.hi, problem.feasible))

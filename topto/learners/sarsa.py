@@ -23,7 +23,7 @@ import numpy as np
 from ..errors import ConfigError, LearningError
 from ..problem import PhaseProblem
 from . import _kernels as K
-from .base import Learner, LearnResult
+from .base import Learner, LearnResult, reachable_column
 from .dp import unreachable_message
 
 __all__ = ["SarsaLearner", "SarsaState"]
@@ -136,7 +136,7 @@ class SarsaLearner(Learner):
         g = problem.grid
         n = g.n
         # An unreachable goal would burn the whole episode cap: say so at once.
-        reach = int(K._forward_reach(problem.actions.lo, problem.actions.hi, problem.feasible))
+        reach = reachable_column(problem)
         if reach < n - 1:
             raise LearningError(unreachable_message(problem, reach))
         ctrl = np.zeros(K.C_SIZE, np.int64)
