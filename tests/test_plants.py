@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from topto.learners.dp import DPLearner
-from topto.mismatch import PROFILES
+from topto.mismatch import PROFILES, MismatchProfile
 from topto.plants.mujoco_plant import MujocoPlant
 from topto.plants.pinocchio_plant import PinocchioPlant
 from topto.plants.pybullet_plant import PybulletPlant
@@ -147,8 +147,8 @@ def test_saved_urdf_is_what_pybullet_simulates(robot, trajectories, tmp_path):
     total = np.asarray(tau) + p.armature * ref.qdd[k] + p.friction(ref.qd[k])
     assert np.allclose(total, expected[k], atol=1e-9)
     total_mass = sum(float(x) for x in __import__("re").findall(r'<mass value="([^"]+)"', open(urdf).read()))
-    moving_mass = sum(robot.model.inertias[k].mass for k in range(1, robot.model.njoints))
-    assert total_mass == pytest.approx(moving_mass * 1.0, rel=0.1)   # ±8% per link + 0.5 kg payload
+    moving_mass = sum(robot.model.inertias[k].mass * p.mass_scale[k - 1] for k in range(1, robot.model.njoints))
+    assert total_mass == pytest.approx(moving_mass + p.payload, rel=1e-12)      # link errors + the payload
 
 
 def test_pybullet_reads_the_original_urdfs_like_pinocchio():
@@ -213,3 +213,67 @@ def test_iiwa_and_panda_agree_across_backends():
                 with plant_class(arm, mismatch=profile, tracking="ideal") as plant:
                     a = plant.execute(traj)
                 assert np.max(np.abs(a.tau - b.tau) / arm.effort) < 1e-6, (name, profile, sim)
+
+
+#: A branched arm whose URDF lists joints out of tree order, with a prismatic joint and a
+#: ROS <transmission>: PyBullet's joint order then differs from Pinocchio's.
+BRANCHED_URDF = """<?xml version="1.0"?>
+<robot name="branched">
+  <link name="base"/>
+  <link name="b1"><inertial><origin xyz="0 0 0.1"/><mass value="1.5"/>
+    <inertia ixx="0.02" ixy="0.001" ixz="0" iyy="0.03" iyz="0.002" izz="0.015"/></inertial></link>
+  <link name="a1"><inertial><origin xyz="0.1 0 0"/><mass value="2"/>
+    <inertia ixx="0.015" ixy="0" ixz="0.001" iyy="0.02" iyz="0" izz="0.02"/></inertial></link>
+  <link name="a2"><inertial><origin xyz="0 0 0.05"/><mass value="1"/>
+    <inertia ixx="0.005" ixy="0" ixz="0" iyy="0.005" iyz="0" izz="0.002"/></inertial></link>
+  <link name="a3"><inertial><origin xyz="0.02 0 0"/><mass value="0.5"/>
+    <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.002" iyz="0" izz="0.002"/></inertial></link>
+  <joint name="jb1" type="revolute"><parent link="base"/><child link="b1"/>
+    <origin xyz="0 0.3 0.2" rpy="0.3 0 0"/><axis xyz="1 0 0"/>
+    <limit lower="-2" upper="2" effort="40" velocity="3"/></joint>
+  <joint name="ja3" type="revolute"><parent link="a2"/><child link="a3"/>
+    <origin xyz="0 0 0.2"/><axis xyz="0 1 0"/>
+    <limit lower="-2" upper="2" effort="10" velocity="3"/></joint>
+  <joint name="ja1" type="revolute"><parent link="base"/><child link="a1"/>
+    <origin xyz="0 -0.3 0.2"/><axis xyz="0 1 0"/>
+    <limit lower="-2" upper="2" effort="60" velocity="3"/></joint>
+  <joint name="ja2" type="prismatic"><parent link="a1"/><child link="a2"/>
+    <origin xyz="0.2 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-0.05" upper="0.1" effort="80" velocity="0.5"/></joint>
+  <transmission name="t_ja1"><type>transmission_interface/SimpleTransmission</type>
+    <joint name="ja1"><hardwareInterface>EffortJointInterface</hardwareInterface></joint>
+    <actuator name="m_ja1"><mechanicalReduction>100</mechanicalReduction></actuator></transmission>
+</robot>
+"""
+
+
+def test_branched_prismatic_arm_agrees_across_backends(tmp_path):
+    """Joint permutation, a prismatic joint starting at its lower limit (no limit constraint
+    may act in either simulator), and a URDF with a <transmission>."""
+    from topto.paths.spline import SplinePath
+    from topto.robot import load_robot
+    from topto.trajectory import Trajectory
+
+    urdf = tmp_path / "branched.urdf"
+    urdf.write_text(BRANCHED_URDF)
+    arm = load_robot(str(urdf))
+    with PybulletPlant(arm) as plant:
+        assert [plant._joints.index(j) for j in sorted(plant._joints)] != list(range(arm.dof))
+    start = np.zeros(arm.dof)
+    start[list(arm.joint_names).index("ja2")] = -0.05            # at the prismatic lower limit
+    path = SplinePath([0.0, 0.5, 1.0], np.array([start, start + 0.05, start + 0.1]), arm.joint_names)
+    traj = Trajectory(path, np.linspace(0, 1, 40), np.r_[0.0, np.full(38, 2.0), 0.0])
+    # Link masses off by up to 30% (seed 2: joint ja2's links 21% heavier), no friction.
+    heavier = MismatchProfile(name="heavier", mass_error=0.3, seed=2)
+    with PinocchioPlant(arm, mismatch="default") as pin:
+        exact = pin.execute(traj)
+    runs = {}
+    for sim, plant_class in SIMULATORS.items():
+        with plant_class(arm, mismatch="default", tracking="ideal") as plant:
+            assert np.max(np.abs(plant.execute(traj).tau - exact.tau) / arm.effort) < 1e-6, sim
+        with plant_class(arm, mismatch=heavier, bandwidth_hz=5.0) as plant:   # a soft servo sags
+            runs[sim] = plant.execute(traj)
+    assert np.max(np.abs(runs["mujoco"].q - runs["pybullet"].q)) < 1e-9
+    assert np.max(np.abs(runs["mujoco"].tau - runs["pybullet"].tau) / arm.effort) < 1e-6
+    # Links heavier than the model make the servo sag: the prismatic joint goes below its limit.
+    assert runs["pybullet"].q[:, list(arm.joint_names).index("ja2")].min() < -0.05 - 1e-3

@@ -100,7 +100,8 @@ GOOD = [(0.0, 1.0, 2.0), (0.001, 1.1, 2.1), (0.002, 1.2, 2.2)]
     (["t", "tau_j1", "tau_j2"], [(0, 1, "x"), (0.001, 1, 2), (0.002, 1, 2)], "not a number"),
     (["t", "tau_j1", "tau_j2"], [(0, 1, "nan"), (0.001, 1, 2), (0.002, 1, 2)], "column tau_j2 is not finite"),
     (["t", "tau_j1", "tau_j2"], [(0, 1, 2), (0.002, 1, 2), (0.001, 1, 2)], "times must increase"),
-    (["t", "tau_j1", "tau_j2"], [(0, 1, 2), (0.0005, 1, 2)], "covers t = 0…0.0005 s"),
+    (["t", "tau_j1", "tau_j2"], [(0, 1, 2), (0.0005, 1, 2)], "the log covers 0…0.0005 s"),
+    (["t", "tau_j1", "tau_j2"], [(0, 1, 2), (1000, 1, 2), (2000, 1, 2)], "milliseconds"),
     (["t", "tau_j1", "tau_j2"], [(0, 1, 2), (0.0015, 1, 2), (0.0021, 1, 2), (0.002, 1, 2)], "increase"),
     (["t", "tau_j1", "tau_j2"], [(0, 1, 2), (1.0, 1, 2), (1.001, 1, 2), (1.002, 1, 2)], "without a sample"),
     (["t", "tau_j1", "tau_j2"], [(0, 1000, 2), (0.001, 1, 2), (0.002, 1, 2)], "is the log in N·m"),
@@ -116,8 +117,25 @@ def test_bad_torque_logs_are_one_line_errors(tmp_path, header, rows, message):
 
 def test_a_good_log_reads_in_any_column_order_with_extra_columns(tmp_path):
     path = _log(tmp_path, ["tau_j2", "current", "t", "tau_j1"], [(r[2], 0.5, r[0], r[1]) for r in GOOD])
-    t, tau, q = read_torque_log(path, JOINTS, 0.002, max_gap_s=0.005)
+    t, tau, q, outside = read_torque_log(path, JOINTS, 0.002, max_gap_s=0.005)
     assert np.allclose(t, [0, 0.001, 0.002]) and np.allclose(tau[:, 0], [1.0, 1.1, 1.2]) and q is None
+    assert outside == 0
+
+
+def test_spreadsheet_quirks_are_read(tmp_path):
+    """A byte-order mark, quoted names, CRLF and a trailing comma on every line."""
+    target = tmp_path / "torques.csv"
+    target.write_bytes(b'\xef\xbb\xbf"t","tau_j1","tau_j2",\r\n' +
+                       b"".join(f"{r[0]},{r[1]},{r[2]},\r\n".encode() for r in GOOD))
+    t, tau, _, _ = read_torque_log(str(target), JOINTS, 0.002, max_gap_s=0.005)
+    assert np.allclose(t, [0, 0.001, 0.002]) and np.allclose(tau[:, 1], [2.0, 2.1, 2.2])
+
+
+def test_samples_before_the_start_and_after_the_end_are_left_out(tmp_path):
+    rows = [(-0.002, 5, 5), (-0.001, 5, 5), *GOOD, (0.004, 9, 9), (0.5, 9, 9)]
+    t, tau, _, outside = read_torque_log(_log(tmp_path, ["t", "tau_j1", "tau_j2"], rows), JOINTS, 0.002,
+                                         max_gap_s=0.005)
+    assert outside == 4 and np.allclose(t, [0, 0.001, 0.002]) and tau.max() < 3
 
 
 def test_a_log_of_another_trajectory_is_refused(robot, tmp_path):
@@ -143,5 +161,41 @@ def test_replay_options_are_checked(robot):
 
     with pytest.raises(ToptoError, match="needs a run directory"):
         ReplayPlant(robot)
+    with pytest.raises(ToptoError, match="needs a run directory"):
+        ReplayPlant(robot, exchange_dir="relative/folder")
+    plant = ReplayPlant(robot, run_dir="/tmp/run", exchange_dir="shared")
+    assert plant.folder == "/tmp/run/shared"
     with pytest.raises(ToptoError, match="max_gap_s must be a number > 0"):
         ReplayPlant(robot, exchange_dir="/tmp/x", max_gap_s=0)
+
+
+def test_a_relative_exchange_dir_is_found_by_resume_from_elsewhere(tmp_path):
+    """exchange_dir relative to the run directory: resume and replay-answer from another
+    folder find the same files."""
+    run = tmp_path / "run"
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    first = topto("plan", "--plant", "replay", "--plant-opt", "exchange_dir=cell", "--path", "line",
+                  "--learner", "dp", "--max-interactions", "2", "--out", str(run))
+    assert first.returncode == 3 and os.path.isfile(run / "cell" / "run-000" / "trajectory.csv")
+    env = {k: v for k, v in os.environ.items() if k != "TOPTO_DISABLE_PLUGIN_AUTOLOAD"}
+    for args in (["replay-answer", "../run"], ["plan", "--resume", "../run"]):
+        proc = subprocess.run([sys.executable, "-m", "topto.cli", *args], capture_output=True, text=True,
+                              env=env, cwd=elsewhere)
+        assert proc.returncode in (0, 3), proc.stderr
+    assert os.path.isfile(run / "cell" / "run-000" / "torques.csv")
+    assert os.path.isfile(run / "cell" / "run-001" / "trajectory.csv") or "violation-free" in proc.stdout
+    assert not os.path.exists(elsewhere / "cell")
+
+
+def test_out_holding_another_run_is_refused_and_its_plan_kept(tmp_path):
+    run = str(tmp_path / "run")
+    topto("plan", "--plant", "replay", "--path", "line", "--learner", "dp", "--out", run)
+    recorded = open(os.path.join(run, "plan.json")).read()
+    for args in (["--torque-limit", "1,2,3"], ["--seed", "4"]):
+        proc = topto("plan", "--plant", "replay", "--path", "line", "--learner", "dp", "--out", run, *args)
+        assert proc.returncode == 2 and "holds runs of another configuration" in proc.stderr, proc.stderr
+    assert open(os.path.join(run, "plan.json")).read() == recorded
+    # The same configuration again is the same run: allowed (it waits for the same log).
+    again = topto("plan", "--plant", "replay", "--path", "line", "--learner", "dp", "--out", run)
+    assert again.returncode == 3

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -26,38 +28,60 @@ class FakeBrokenPlant(SimulatedPlant):
         self._inner = PinocchioPlant(robot)
 
     def execute(self, trajectory):
+        if self.flaw == "no-dof-check" and trajectory.path.dof != self.dof:
+            raise IndexError("index 6 is out of bounds")
         if self.flaw != "runs-when-closed":
             ref, _ = self._begin(trajectory)
         else:
             ref = trajectory.sample(self.control_period)
         tau = self._inner.execute(trajectory).tau.copy()
         t, q = ref.t, ref.q
-        if self.flaw == "nan":
-            tau[len(tau) // 2, 1] = np.nan
+        if self.flaw == "zero-torque":
+            tau[:] = 0.0
+        elif self.flaw == "reversed":
+            tau = -tau
         elif self.flaw == "unseeded":
             tau += np.random.default_rng().normal(size=tau.shape)
         elif self.flaw == "short":
             t, q, tau = t[: len(t) // 2], q[: len(t) // 2], tau[: len(t) // 2]
+        elif self.flaw in ("every-4-ms", "every-10-ms"):
+            every = 4 if self.flaw == "every-4-ms" else 10
+            pick = np.r_[np.arange(0, t.size, every), t.size - 1] if (t.size - 1) % every else \
+                np.arange(0, t.size, every)
+            t, q, tau = t[pick], q[pick], tau[pick]
         elif self.flaw == "off-path":
             q = q + 0.2
-        return Measurement(t=t, q=q, tau=tau)
+        return Measurement(t=t, q=q, tau=tau, info={"bad": object()} if self.flaw == "info" else {})
+
+    def describe(self):
+        return {"name": self.name, "robot": self.robot} if self.flaw == "describe" else super().describe()
+
+    def save_model(self, directory):
+        return [f"{directory}/never-written.xml"] if self.flaw == "save_model" else []
 
 
 @pytest.mark.parametrize("flaw, rule", [
-    ("nan", "finite"),
+    ("zero-torque", "measured torques follow the robot's model"),
+    ("reversed", "measured torques follow the robot's model"),
     ("unseeded", "same seed"),
     ("short", "cover the trajectory"),
+    ("every-10-ms", "no sample for 0.01 s"),
     ("off-path", "within 0.05 rad of the reference"),
     ("runs-when-closed", "closed plant refuses"),
+    ("no-dof-check", "wrong number of joints is refused with a ToptoError, not IndexError"),
+    ("describe", "describe"),
+    ("info", "measurement.info is JSON-ready"),
+    ("save_model", "save_model"),
 ])
 def test_check_plant_names_the_broken_rule(robot, flaw, rule):
     trajectory = demo_trajectory(robot)
-    if flaw == "nan":
-        with pytest.raises(ValueError):     # Measurement itself refuses NaN
-            check_plant(FakeBrokenPlant(robot, flaw), trajectory)
-        return
     with pytest.raises(ContractError, match=rule.replace("(", r"\(")):
         check_plant(FakeBrokenPlant(robot, flaw), trajectory, factory=lambda: FakeBrokenPlant(robot, flaw))
+
+
+def test_a_plant_measuring_every_4_ms_keeps_the_contract(robot):
+    """A bus cycle slower than the control period is fine, as long as no gap passes 5 periods."""
+    check_plant(FakeBrokenPlant(robot, "every-4-ms"), factory=lambda: FakeBrokenPlant(robot, "every-4-ms"))
 
 
 def test_check_plant_passes_a_good_plant(robot):
@@ -79,13 +103,21 @@ class FakeLearner(Learner):
             path[5] = problem.grid.shape[1] - 1
         if self.flaw == "slow":      # a feasible but slower path: the lowest velocity everywhere
             path = _slowest(problem)
-        if self.flaw == "random":
-            path = _slowest(problem) if np.random.default_rng().random() < 0.5 else path
+        if self.flaw == "random":     # the optimum or the next best, by call: ignores the seed
+            if next(CALLS) % 2:
+                marked = np.zeros(problem.grid.shape, bool)
+                marked[problem.grid.shape[0] // 3, path[problem.grid.shape[0] // 3]] = True
+                path = DPLearner().learn(problem.with_marked(marked)).path
         sd = problem.grid.sd[path]
         T = float(np.sum(2 * np.diff(problem.grid.s) / (sd[1:] + sd[:-1])))
         if self.flaw == "wrong-T":
             T *= 0.9
+        if self.flaw == "no-timing":
+            return LearnResult(self.name, path, T, "converged", learn_s=None, episodes=-5)
         return LearnResult(self.name, path, T, "converged")
+
+
+CALLS = itertools.count()
 
 
 def _slowest(problem):
@@ -99,12 +131,12 @@ def _slowest(problem):
     ("jump", "is an allowed action"),
     ("slow", "within 5.0% of the grid optimum"),
     ("wrong-T", "is the path's time"),
-    ("random", "same seed gives the same path|within 5.0%"),
+    ("random", "same seed gives the same path"),
+    ("no-timing", "learn_s is a time"),
 ])
 def test_check_learner_names_the_broken_rule(flaw, rule):
     with pytest.raises(ContractError, match=rule):
-        for _ in range(8):      # "random" breaks determinism half of the time
-            check_learner(lambda seed=0: FakeLearner(flaw, seed))
+        check_learner(lambda seed=0: FakeLearner(flaw, seed))
 
 
 def test_check_learner_needs_relearning_to_avoid_marks():
@@ -129,16 +161,27 @@ def test_check_path_catches_wrong_derivatives():
             q, dq, ddq = super().derivatives(s)
             return q, 2 * dq, ddq
 
+    class FlatEnd(SplinePath):       # q'' lost on the last 40% of the path
+        def derivatives(self, s):
+            q, dq, ddq = super().derivatives(s)
+            ddq = np.where(np.asarray(s)[:, None] > 0.6, 0.0, ddq)
+            return q, dq, ddq
+
     check_path(good)
-    bad = Doubled(np.linspace(0, 1, 21), good.q(np.linspace(0, 1, 21)), list(good.joint_names))
-    with pytest.raises(ContractError, match="q' agrees with finite differences"):
-        check_path(bad)
+    knots = np.linspace(0, 1, 21)
+    for broken, rule in ((Doubled, "q' agrees"), (FlatEnd, "q'' agrees")):
+        with pytest.raises(ContractError, match=rule):
+            check_path(broken(knots, good.q(knots), list(good.joint_names)))
+    # A quadratic spline (q'' jumps at its knots) is a correct path.
+    check_path(SplinePath(knots, good.q(knots), list(good.joint_names), degree=2))
 
 
 def test_base_classes_run_the_checks(robot):
     """What a plugin author gets by subclassing (the fixtures given by hand here)."""
-    PlantContract().test_plant_keeps_the_contract(lambda: FakeBrokenPlant(robot), None)
+    PlantContract().test_plant_keeps_the_contract(lambda: FakeBrokenPlant(robot), None, True, 0.5)
     LearnerContract().test_learner_keeps_the_contract(lambda seed=0: FakeLearner(None, seed), 0.05)
     PathContract().test_path_keeps_the_contract(small_problem()[1], None)
     with pytest.raises(ContractError):
-        PlantContract().test_plant_keeps_the_contract(lambda: FakeBrokenPlant(robot, "short"), None)
+        PlantContract().test_plant_keeps_the_contract(lambda: FakeBrokenPlant(robot, "short"), None, True, 0.5)
+    # A real robot's noise cannot repeat: the determinism rule can be turned off.
+    PlantContract().test_plant_keeps_the_contract(lambda: FakeBrokenPlant(robot, "unseeded"), None, False, 0.5)

@@ -43,8 +43,8 @@ def c_output_silenced(fds=(2,)):
             for fd, _ in saved:
                 os.dup2(null.fileno(), fd)
             yield
-            _flush_c_stdio()
     finally:
+        _flush_c_stdio()     # even when the block raised: buffered C output goes to /dev/null
         for fd, copy in saved:
             os.dup2(copy, fd)
             os.close(copy)

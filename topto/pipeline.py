@@ -200,8 +200,8 @@ def load_path(config: PlanConfig, robot, registry=None):
     return _create(reg.get("path", name), "path", name, reg, robot, **({"file": file} if file else {}))
 
 
-def _write_plan_file(out: str, config: PlanConfig) -> None:
-    """Record the configuration, file names made absolute, so that ``--resume`` can rerun it."""
+def _plan_record(out: str, config: PlanConfig) -> dict:
+    """What ``plan.json`` holds: the configuration, file names made absolute."""
     from .mismatch import MismatchProfile
 
     fields = dataclasses.asdict(config)
@@ -213,8 +213,30 @@ def _write_plan_file(out: str, config: PlanConfig) -> None:
     elif isinstance(config.mismatch, str) and os.path.isfile(config.mismatch):
         fields["mismatch"] = os.path.abspath(config.mismatch)
     fields["out"] = os.path.abspath(out)
-    write_json(os.path.join(out, PLAN_FILE), {"schema": PLAN_SCHEMA, "topto_version": __version__,
-                                              "config": fields})
+    if fields["grid"] is not None:
+        fields["grid"] = list(fields["grid"])
+    return {"schema": PLAN_SCHEMA, "topto_version": __version__, "config": fields}
+
+
+def _refuse_another_run(out: str, record: dict) -> None:
+    """Never mix two configurations in one run directory that already holds runs on a plant."""
+    target = os.path.join(out, PLAN_FILE)
+    if not os.path.isfile(target):
+        return
+    try:
+        with open(target, encoding="utf-8") as f:
+            old = json.load(f).get("config", {})
+    except (OSError, ValueError, AttributeError):
+        old = None
+    new = json.loads(json.dumps(record["config"]))
+    if old == new:
+        return
+    has_runs = any(os.path.isdir(os.path.join(out, d)) and os.listdir(os.path.join(out, d))
+                   for d in ("interactions", "replay"))
+    if has_runs:
+        differ = sorted(k for k in new if old is None or old.get(k) != new[k]) if old is not None else ["all"]
+        raise ConfigError(f"{out} holds runs of another configuration (differs in: {', '.join(differ)}); "
+                          f"choose another --out, or continue that run with --resume {out}")
 
 
 def resume_config(run_dir: str) -> PlanConfig:
@@ -386,7 +408,8 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 100_000:
         raise ConfigError(f"max interactions must be an integer in [1, 100000], got {runs!r}")
     out = _prepare_out(config.out)
-    _write_plan_file(out, config)
+    record = _plan_record(out, config)
+    _refuse_another_run(out, record)
 
     say(f"loading robot {config.robot}")
     robot = load_robot(config.robot, reg)
@@ -412,6 +435,8 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     if config.episodes is not None:
         learner_kwargs.setdefault("max_episodes", config.episodes)
     learner = _create(learner_factory, "learner", config.learner, reg, **learner_kwargs)
+    # Everything named is valid: record what --resume will run again.
+    write_json(os.path.join(out, PLAN_FILE), record)
     say(f"learning with {config.learner}")
     learned = learner.learn(problem, progress=progress)
     trajectory = learned.trajectory(problem, path)
@@ -581,7 +606,7 @@ class _Loop:
             raise PlantError(f"run {k} on plant '{self.plant_name}' failed: {first_line(exc)} "
                              f"(run directory {self.out})") from None
         plant_s = time.perf_counter() - t0
-        problem = _measurement_problem(measurement, trajectory, self.robot.dof)
+        problem = _measurement_problem(measurement, trajectory, self.robot.dof, self.plant)
         if problem:
             self._stop(f"run {k}: {problem}", "plant-failed")
             raise PlantError(f"run {k} on plant '{self.plant_name}': {problem} (run directory {self.out})")
@@ -641,15 +666,12 @@ class _Loop:
         write_json(os.path.join(self.out, "summary.json"), self.summary)
 
 
-def _measurement_problem(measurement, trajectory, dof: int) -> str | None:
+def _measurement_problem(measurement, trajectory, dof: int, plant) -> str | None:
     """What is wrong with a plant's measurement, or None (finiteness is checked by Measurement)."""
     if measurement.dof != dof:
         return f"measured {measurement.dof} joints, the robot has {dof}"
-    if measurement.t[0] < -1e-9 or measurement.t[-1] < trajectory.duration - 0.5 * (
-            measurement.t[-1] - measurement.t[0]) / max(measurement.t.size - 1, 1) - 1e-9:
-        return (f"the measurement covers t = {measurement.t[0]:.4g}…{measurement.t[-1]:.4g} s, "
-                f"the trajectory lasts {trajectory.duration:.4g} s")
-    return None
+    return measurement.coverage_problem(trajectory.duration, plant.control_period,
+                                        getattr(plant, "max_sample_gap", None))
 
 
 def _write_step1(out, summary, problem, path, sample, robot):

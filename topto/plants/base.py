@@ -38,6 +38,12 @@ class Plant(abc.ABC):
     def close(self) -> None:
         """Release the plant's resources (safe to call more than once)."""
 
+    @property
+    def max_sample_gap(self) -> float:
+        """Longest time between two measured samples the plant may return [s]
+        (default 5 control periods); topto refuses a measurement with a longer gap."""
+        return 5 * self.control_period
+
     def describe(self) -> dict:
         """JSON-ready description for ``summary.json``."""
         return {"name": self.name, "control_period": self.control_period}

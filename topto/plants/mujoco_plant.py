@@ -50,10 +50,12 @@ class MujocoPlant(ServoPlant):
         except ValueError as exc:
             raise RobotError(f"MuJoCo cannot compile {robot.urdf_path}: {first_line(exc)}") from None
         self.data = mujoco.MjData(self.model)
-        # Joint order of the model = the robot's (checked by name).
-        names = [self.model.joint(i).name for i in range(self.model.njnt)]
-        if names != list(robot.joint_names):
-            raise RobotError(f"MuJoCo's joints {names} differ from Pinocchio's {list(robot.joint_names)}")
+        # MuJoCo orders a branched tree's joints its own way: index its arrays by
+        # joint name. Each joint has one qpos and one dof (revolute/prismatic only).
+        names = sorted(self.model.joint(i).name for i in range(self.model.njnt))
+        if names != sorted(robot.joint_names) or self.model.nq != self.model.nv:
+            raise RobotError(f"MuJoCo's joints {names} differ from Pinocchio's {sorted(robot.joint_names)}")
+        self._index = np.array([self.model.joint(name).dofadr[0] for name in robot.joint_names])
         self.dof = self.model.nv
         # Ideal tracking: the same plant without the Coulomb constraint, added analytically.
         self._inverse_model = copy.copy(self.model)
@@ -119,18 +121,18 @@ class MujocoPlant(ServoPlant):
         m, d = self._inverse_model, self._inverse_data
         tau = np.empty_like(ref.q)
         for k in range(ref.t.size):
-            d.qpos[:], d.qvel[:], d.qacc[:] = ref.q[k], ref.qd[k], ref.qdd[k]
+            d.qpos[self._index], d.qvel[self._index], d.qacc[self._index] = ref.q[k], ref.qd[k], ref.qdd[k]
             self._mj.mj_inverse(m, d)
-            tau[k] = d.qfrc_inverse
+            tau[k] = d.qfrc_inverse[self._index]
         return tau + self.perturbation.coulomb * np.sign(ref.qd)
 
     def _reset(self, q0) -> None:
         self._mj.mj_resetData(self.model, self.data)
-        self.data.qpos[:] = q0
+        self.data.qpos[self._index] = q0
         self._mj.mj_forward(self.model, self.data)
 
     def _state(self):
-        return self.data.qpos.copy(), self.data.qvel.copy()
+        return self.data.qpos[self._index], self.data.qvel[self._index]     # fancy indexing copies
 
     def _step(self, command) -> None:
         self.data.ctrl[:] = command

@@ -11,9 +11,10 @@ the three simulated plants share one realisation. What topto changes, and why:
   inertias are used (``URDF_USE_INERTIA_FROM_FILE``; PyBullet would recompute them
   from the collision shapes); link and joint damping are zeroed (PyBullet adds
   0.04 by default).
-- Collision and visual shapes are dropped, revolute joints become continuous and
-  locked joints fixed: topto checks limits before execution and an arm following a
-  path has no contacts to simulate.
+- Collision and visual shapes and transmissions are dropped, revolute joints
+  become continuous, prismatic joints lose their limit constraint and locked
+  joints become fixed, as in the MuJoCo plant: topto checks limits before
+  execution and an arm following a path has no contacts to simulate.
 - Rotor inertia (armature) and drive friction are not in PyBullet's multibody, so
   topto applies them at the drive: with ``M`` and the bias forces ``h`` from
   PyBullet at the current state, ``(M + A) q̈ = τ − h − B q̇ − f``, and PyBullet is
@@ -52,7 +53,8 @@ def plant_urdf(robot, model) -> str:
     root = ET.fromstring(robot.urdf_xml)
     moving = {name: k for k, name in enumerate(robot.joint_names)}
     child_of = {}
-    for joint in root.iter("joint"):
+    # Direct children only: a <transmission> holds <joint> elements of its own.
+    for joint in root.findall("joint"):
         name = joint.get("name")
         for tag in ("dynamics", "mimic", "safety_controller", "calibration"):
             for element in joint.findall(tag):
@@ -60,10 +62,19 @@ def plant_urdf(robot, model) -> str:
         if name in moving:
             if joint.get("type") == "revolute":
                 joint.set("type", "continuous")
+            elif joint.get("type") == "prismatic":
+                # PyBullet adds a limit constraint only when lower ≤ upper.
+                limit = joint.find("limit")
+                if limit is None:
+                    limit = ET.SubElement(joint, "limit", effort="0", velocity="0")
+                limit.set("lower", "1")
+                limit.set("upper", "-1")
             child_of[joint.find("child").get("link")] = moving[name]
         else:
             joint.set("type", "fixed")
-    for link in root.iter("link"):
+    for transmission in root.findall("transmission"):
+        root.remove(transmission)
+    for link in root.findall("link"):
         for tag in ("inertial", "visual", "collision"):
             for element in link.findall(tag):
                 link.remove(element)
@@ -105,17 +116,17 @@ class PybulletPlant(ServoPlant):
         with c_output_silenced((1, 2)):
             client = BulletClient(connection_mode=pybullet.DIRECT)
         self._client = client
-        with tempfile.TemporaryDirectory(prefix="topto-pybullet-") as tmp:
-            path = os.path.join(tmp, f"{robot.name}.urdf")
-            with open(path, "w", encoding="utf-8") as f:
-                f.write(self._urdf)
-            try:
+        try:
+            with tempfile.TemporaryDirectory(prefix="topto-pybullet-") as tmp:
+                path = os.path.join(tmp, f"{robot.name}.urdf")
+                with open(path, "w", encoding="utf-8") as f:
+                    f.write(self._urdf)
                 with c_output_silenced((1, 2)):
                     self._body = client.loadURDF(path, useFixedBase=True,
                                                  flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
-            except pybullet.error as exc:
-                self.close()
-                raise RobotError(f"PyBullet cannot load {robot.urdf_path}: {exc}") from None
+        except (pybullet.error, OSError) as exc:
+            self.close()
+            raise RobotError(f"PyBullet cannot load {robot.urdf_path}: {exc}") from None
         # PyBullet's joint indices of the robot's joints, in the robot's order.
         movable = {}
         for j in range(client.getNumJoints(self._body)):

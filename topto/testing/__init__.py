@@ -87,7 +87,8 @@ def demo_trajectory(robot, *, amplitude: float = 0.05, speed: float = 0.3):
 
 
 # Plants ----------------------------------------------------------------------------------
-def check_plant(plant, trajectory=None, *, factory=None, robot=None, tracking_tolerance: float = 0.05):
+def check_plant(plant, trajectory=None, *, factory=None, robot=None, tracking_tolerance: float = 0.05,
+                torque_tolerance: float | None = 0.5):
     """Check ``plant`` keeps the :class:`~topto.plants.base.Plant` contract; close it at the end.
 
     Args:
@@ -95,14 +96,20 @@ def check_plant(plant, trajectory=None, *, factory=None, robot=None, tracking_to
         trajectory: What to execute (default: :func:`demo_trajectory` of ``robot``).
         factory: Zero-argument callable making a fresh plant configured like ``plant``
             (same seed): enables the seeded-determinism check.
-        robot: The robot (default: ``plant.robot``), for the default trajectory.
+        robot: The robot (default: ``plant.robot``), for the default trajectory and the
+            torque check.
         tracking_tolerance: Largest |q_measured − q_reference| allowed [rad].
+        torque_tolerance: Largest relative difference ‖τ − τ_model‖ / ‖τ_model‖ over the
+            run between the measured torques and the robot's nominal inverse dynamics
+            along the reference (None: not checked; a plant with a large mismatch may
+            need more). Catches zero, reversed or mis-scaled torques.
 
     Checks: ``name`` and ``control_period``; ``execute`` returns a
     :class:`~topto.measurement.Measurement` whose arrays are float64 of shapes
-    ``(K,)``, ``(K, dof)``, with strictly increasing times starting within one period
-    of 0 and covering the trajectory, spaced by about the control period, finite
-    positions and torques near the reference; ``describe()`` is JSON-ready;
+    ``(K,)``, ``(K, dof)``, with strictly increasing times that cover the trajectory
+    the way ``topto plan`` requires (from within one period of 0 to its end, no gap
+    over ``plant.max_sample_gap``), finite positions near the reference and torques
+    near the model's; ``describe()`` is JSON-ready;
     ``save_model`` returns files that exist; the same seed repeats the same
     measurement; a trajectory with the wrong number of joints is refused with a
     ToptoError; ``close()`` may be called twice, and a closed plant refuses to run.
@@ -117,7 +124,14 @@ def check_plant(plant, trajectory=None, *, factory=None, robot=None, tracking_to
         _require(isinstance(period, float) and 0 < period <= 1.0,
                  f"plant.control_period is a float in (0, 1] s, got {period!r}")
         first = plant.execute(trajectory)
-        _check_measurement(first, trajectory, period, tracking_tolerance)
+        gap = getattr(plant, "max_sample_gap", None)
+        _check_measurement(first, trajectory, period, gap, tracking_tolerance)
+        if torque_tolerance is not None and robot is not None:
+            model = robot.inverse_dynamics(*_reference(trajectory, first.t))
+            error = float(np.linalg.norm(first.tau - model) / max(np.linalg.norm(model), 1e-12))
+            _require(error <= torque_tolerance,
+                     f"measured torques follow the robot's model (relative difference {error:.3g}, "
+                     f"allowed {torque_tolerance:g})")
         description = plant.describe()
         _require(isinstance(description, dict) and description.get("name") == plant.name,
                  "plant.describe() returns a dict whose 'name' is plant.name")
@@ -144,7 +158,12 @@ def check_plant(plant, trajectory=None, *, factory=None, robot=None, tracking_to
         raise ContractError("a closed plant refuses to execute (raises a ToptoError)")
 
 
-def _check_measurement(m, trajectory, period: float, tolerance: float) -> None:
+def _reference(trajectory, t):
+    ref = trajectory.at(np.clip(t, 0.0, trajectory.duration))
+    return ref.q, ref.qd, ref.qdd
+
+
+def _check_measurement(m, trajectory, period: float, max_gap, tolerance: float) -> None:
     _require(isinstance(m, Measurement), "plant.execute returns a topto.measurement.Measurement")
     dof = trajectory.path.dof
     for name, array, shape in (("t", m.t, (m.t.size,)), ("q", m.q, (m.t.size, dof)),
@@ -152,16 +171,10 @@ def _check_measurement(m, trajectory, period: float, tolerance: float) -> None:
         _require(array.dtype == np.float64 and array.shape == shape,
                  f"measurement.{name} is float64 of shape {shape}, got {array.dtype} {array.shape}")
     _require(np.all(np.diff(m.t) > 0), "measurement times strictly increase")
-    _require(-1e-12 <= m.t[0] <= period * (1 + 1e-9), "the first sample is within one control period of t = 0")
-    _require(m.t[-1] >= trajectory.duration - period * (1 + 1e-9),
-             f"the samples cover the trajectory (last at {m.t[-1]:.6g} s of {trajectory.duration:.6g} s)")
-    if m.t.size > 2:
-        step = float(np.median(np.diff(m.t)))
-        _require(0.5 * period <= step <= 2.0 * period,
-                 f"samples come about every control period ({period:g} s), median {step:g} s")
+    problem = m.coverage_problem(trajectory.duration, period, max_gap)
+    _require(problem is None, f"the samples cover the trajectory as topto plan requires ({problem})")
     _require(np.all(np.isfinite(m.q)) and np.all(np.isfinite(m.tau)), "measured q and tau are finite")
-    reference = trajectory.at(np.clip(m.t, 0.0, trajectory.duration)).q
-    worst = float(np.max(np.abs(m.q - reference)))
+    worst = float(np.max(np.abs(m.q - _reference(trajectory, m.t)[0])))
     _require(worst <= tolerance, f"measured positions stay within {tolerance:g} rad of the reference "
                                  f"(worst {worst:.3g} rad)")
     _json_ready(m.info, "measurement.info")
@@ -264,6 +277,17 @@ def _check_result(result, problem) -> None:
     sd = problem.grid.sd[p]
     total = float(np.sum(2 * np.diff(problem.grid.s) / (sd[1:] + sd[:-1])))
     _require(math.isclose(result.T, total, rel_tol=1e-9), f"T = {result.T!r} is the path's time {total!r}")
+    # The fields topto plan reports.
+    number = (int, float, np.integer, np.floating)
+    _require(isinstance(result.learn_s, number) and result.learn_s >= 0, "result.learn_s is a time ≥ 0 [s]")
+    for name in ("episodes", "successes", "stall_resets"):
+        value = getattr(result, name)
+        _require(isinstance(value, (int, np.integer)) and value >= 0, f"result.{name} is an integer ≥ 0")
+    for name in ("first_success_episode", "first_success_s"):
+        value = getattr(result, name)
+        _require(value is None or (isinstance(value, number) and value >= 0), f"result.{name} is None or ≥ 0")
+    history = np.asarray(result.history)
+    _require(history.ndim == 2 and history.shape[1] == 2, "result.history is an array of (episode, T) rows")
 
 
 # Paths -------------------------------------------------------------------------------------
@@ -278,8 +302,9 @@ def check_path(path, *, robot=None, samples: int = 201, tolerance: float = 1e-4)
             the largest |q'|, |q''| (and an absolute floor of 1e-9).
 
     Checks: ``dof`` and ``joint_names`` agree; ``derivatives`` returns float arrays
-    of shape ``(K, dof)``, finite, for scalar-free 1-D ``s`` including both ends;
-    q', q'' against finite differences; ``describe()`` JSON-ready; s outside [0, 1]
+    of shape ``(K, dof)``, finite, for 1-D ``s`` including both ends; q' against
+    central finite differences of q everywhere, q'' on 99% of the samples (jumps at
+    a spline's knots are allowed); ``describe()`` JSON-ready; s outside [0, 1]
     is refused with a ValueError.
     """
     from ..paths.base import Path
@@ -303,9 +328,10 @@ def check_path(path, *, robot=None, samples: int = 201, tolerance: float = 1e-4)
     size = max(float(np.max(np.abs(q))), 1.0)
     for name, exact, approx, noise in (("q'", dq_in, dq_fd, 1e-8 * size), ("q''", ddq_in, ddq_fd, 1e-6 * size)):
         scale = float(np.max(np.abs(exact)))
-        # Splines may have jumps in q'' at knots: judge q'' by its median error, q' by its worst.
-        diff = np.abs(exact - approx)
-        error = float(diff.max() if name == "q'" else np.median(diff))
+        # A spline of degree 2 has jumps in q'' at its knots: judge q'' by all but the
+        # worst 1% of the samples (those next to a knot), q' by its worst.
+        diff = np.abs(exact - approx).max(axis=1)
+        error = float(diff.max() if name == "q'" else np.quantile(diff, 0.99))
         _require(error <= tolerance * scale + noise,
                  f"{name} agrees with finite differences of q (error {error:.3g}, scale {scale:.3g})")
     _json_ready(path.describe(), "path.describe()")

@@ -13,7 +13,8 @@
             return lambda: MyPlant(robot, seed=0)     # a fresh, identically seeded plant per call
 
 Each class runs the matching check of :mod:`topto.testing`; override the optional
-fixtures (``trajectory``, ``learner_tolerance``, ``robot``) where the defaults do not fit.
+fixtures (``trajectory``, ``deterministic``, ``torque_tolerance``, ``learner_tolerance``,
+``robot``) where the defaults do not fit.
 """
 
 from __future__ import annotations
@@ -33,8 +34,19 @@ class PlantContract:
         """What the plant executes (None: a short safe move for ``plant.robot``)."""
         return None
 
-    def test_plant_keeps_the_contract(self, make_plant, trajectory):
-        check_plant(make_plant(), trajectory, factory=make_plant)
+    @pytest.fixture
+    def deterministic(self) -> bool:
+        """False for a plant whose measurements cannot repeat (a real robot's noise)."""
+        return True
+
+    @pytest.fixture
+    def torque_tolerance(self):
+        """Allowed relative difference from the robot's nominal torques (None: unchecked)."""
+        return 0.5
+
+    def test_plant_keeps_the_contract(self, make_plant, trajectory, deterministic, torque_tolerance):
+        check_plant(make_plant(), trajectory, factory=make_plant if deterministic else None,
+                    torque_tolerance=torque_tolerance)
 
 
 class LearnerContract:

@@ -14,18 +14,24 @@ UNIT_FACTOR = 20.0
 
 def read_torque_log(path: str, joint_names, duration: float, max_gap_s: float, torque_limit=None,
                     period: float = 1e-3):
-    """``(t [s], tau [N·m] (K, dof), q [rad] (K, dof) or None)`` from the log at ``path``.
+    """``(t [s], tau [N·m] (K, dof), q [rad] (K, dof) or None, samples left out)`` from ``path``.
 
-    Every problem is a one-line :class:`~topto.errors.PlantError` naming the file and
-    what is wrong: missing columns, non-numbers, NaN, times that do not increase,
-    a log that does not cover ``[0, duration]`` or has a gap over ``max_gap_s``,
-    torques over 20× ``torque_limit`` (wrong unit).
+    Samples before 0 or after ``duration`` + one period are left out (and counted):
+    they are the robot waiting or holding, not the trajectory. Every problem is a
+    one-line :class:`~topto.errors.PlantError` naming the file and what is wrong:
+    missing columns, non-numbers, NaN, times that do not increase or look like
+    milliseconds, a log that does not cover ``[0, duration]`` or has a gap over
+    ``max_gap_s``, torques over 20× ``torque_limit`` (wrong unit). A byte-order mark,
+    quoted header names and a trailing comma on every line are accepted.
     """
-    text = read_text(path, "torque log", PlantError)
+    text = read_text(path, "torque log", PlantError).lstrip("\ufeff")     # a spreadsheet's BOM
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if len(lines) < 3:
         raise PlantError(f"{path}: a torque log needs a header and at least 2 samples")
-    header = [h.strip() for h in lines[0].split(",")]
+    header = [h.strip().strip("'\"") for h in lines[0].split(",")]
+    trailing = header[-1] == ""             # "t,tau_a,tau_b," : a trailing comma on every row
+    if trailing:
+        header = header[:-1]
     column = {name: i for i, name in enumerate(header)}
     missing = [c for c in ["t", *(f"tau_{j}" for j in joint_names)] if c not in column]
     if missing:
@@ -33,6 +39,8 @@ def read_torque_log(path: str, joint_names, duration: float, max_gap_s: float, t
     rows = []
     for number, line in enumerate(lines[1:], start=2):
         cells = line.split(",")
+        if trailing and cells and not cells[-1].strip():
+            cells = cells[:-1]
         if len(cells) != len(header):
             raise PlantError(f"{path}: row {number} has {len(cells)} values, the header {len(header)}")
         try:
@@ -44,24 +52,34 @@ def read_torque_log(path: str, joint_names, duration: float, max_gap_s: float, t
         row, col = np.argwhere(~np.isfinite(table))[0]
         raise PlantError(f"{path}: row {row + 2}, column {header[col]} is not finite")
     t = table[:, column["t"]]
-    tau = table[:, [column[f"tau_{j}"] for j in joint_names]]
-    positions = [f"q_{j}" for j in joint_names]
-    q = table[:, [column[c] for c in positions]] if all(c in column for c in positions) else None
     steps = np.diff(t)
     if np.any(steps <= 0):
         row = int(np.argmax(steps <= 0)) + 3
         raise PlantError(f"{path}: times must increase (row {row}); t is in seconds from the first setpoint")
-    if t[0] > period + 1e-9 or t[0] < -period - 1e-9 or t[-1] < duration - period - 1e-9:
-        raise PlantError(f"{path}: the log covers t = {t[0]:.4g}…{t[-1]:.4g} s, the trajectory "
-                         f"0…{duration:.4g} s (t in seconds from the first setpoint)")
+    if duration > 0 and t[-1] > 100 * duration and t[-1] > 1.0:
+        raise PlantError(f"{path}: the log lasts {t[-1]:.4g}, the trajectory {duration:.4g} s: "
+                         f"are the times in milliseconds? t is in seconds")
+    # Samples before the first setpoint or after the end (the robot waiting, or held at
+    # the goal) are not of the trajectory: they are left out, and counted.
+    keep = (t >= -1e-9) & (t <= duration + period + 1e-9)
+    outside = int(np.count_nonzero(~keep))
+    table, t = table[keep], t[keep]
+    if t.size < 2 or t[0] > period + 1e-9 or t[-1] < duration - period - 1e-9:
+        span = f"{t[0]:.4g}…{t[-1]:.4g} s" if t.size else "nothing"
+        raise PlantError(f"{path}: the log covers {span} of the trajectory's 0…{duration:.4g} s "
+                         f"(t in seconds from the first setpoint)")
+    steps = np.diff(t)
     if steps.max() > max_gap_s + 1e-12:
         at = int(np.argmax(steps))
         raise PlantError(f"{path}: {steps[at]:.4g} s without a sample after t = {t[at]:.4g} s "
                          f"(max_gap_s {max_gap_s:g}): a violation there would go unseen")
+    tau = table[:, [column[f"tau_{j}"] for j in joint_names]]
+    positions = [f"q_{j}" for j in joint_names]
+    q = table[:, [column[c] for c in positions]] if all(c in column for c in positions) else None
     if torque_limit is not None:
         ratio = np.max(np.abs(tau), axis=0) / np.asarray(torque_limit, dtype=float)
         worst = int(np.argmax(ratio))
         if ratio[worst] > UNIT_FACTOR:
             raise PlantError(f"{path}: tau_{joint_names[worst]} reaches {ratio[worst]:.3g}× its limit: "
                              f"is the log in N·m?")
-    return t, tau, q
+    return t, tau, q, outside

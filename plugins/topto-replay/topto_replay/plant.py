@@ -20,8 +20,11 @@ Files, in ``<run directory>/replay/run-<k>/`` (k = 000 is step 1's trajectory):
     ``t`` [s] from the first setpoint, ``tau_<joint>`` [N·m] for every joint (the
     measured joint torque: motor current × torque constant × gear ratio, or a torque
     sensor), optionally ``q_<joint>`` [rad] measured positions. Column order is free;
-    other columns are ignored. Samples may come at any rate, but must cover the
-    whole trajectory with no gap longer than ``max_gap_s``.
+    other columns are ignored. Samples may come at any rate that leaves no gap
+    longer than ``max_gap_s`` (default 5 control periods) and must cover the whole
+    trajectory; samples before 0 or after its end are left out. Write the file under
+    another name and rename it when complete (a plant that waits reads it once its
+    size stops changing).
 
 A rerun (``--resume``) writes each trajectory again and refuses to go on if it
 differs from the one already handed out: the log on disk would then not belong
@@ -42,7 +45,17 @@ from topto.rundir import atomic_write, csv_text, trajectory_columns, write_csv
 
 from .log import read_torque_log
 
-__all__ = ["ReplayPlant"]
+__all__ = ["ReplayPlant", "exchange_folder"]
+
+
+def exchange_folder(run_dir: str | None, exchange_dir: str | None) -> str:
+    """The folder of the exchange files: ``exchange_dir`` (absolute, or relative to the run
+    directory, so that ``--resume`` from anywhere finds it), else ``run_dir/replay``."""
+    if exchange_dir and os.path.isabs(exchange_dir):
+        return exchange_dir
+    if not run_dir:
+        raise ConfigError("replay plant: needs a run directory (topto plan sets it) or an absolute exchange_dir")
+    return os.path.abspath(os.path.join(run_dir, exchange_dir or "replay"))
 
 
 class ReplayPlant(Plant):
@@ -53,8 +66,10 @@ class ReplayPlant(Plant):
         control_period: Period of the trajectory samples written [s].
         seed: Unused (a real robot has its own noise); kept for the plant contract.
         run_dir: The run directory (set by ``topto plan``); files go to ``run_dir/replay``.
-        exchange_dir: Folder to use instead of ``run_dir/replay``.
-        wait_s: How long to wait for each log before stopping [s] (0: do not wait).
+        exchange_dir: Folder to use instead of ``run_dir/replay`` (a shared drive the
+            robot's controller sees, say); a relative one is relative to the run directory.
+        wait_s: How long to wait for each log before stopping (MeasurementPending) [s]
+            (0: stop at once).
         poll_s: How often to look for the log while waiting [s].
         max_gap_s: Longest allowed gap between logged samples [s] (default: 5 periods).
         max_position_error: Largest |q_logged − q_reference| accepted [rad]: above it
@@ -69,9 +84,7 @@ class ReplayPlant(Plant):
                  exchange_dir: str | None = None, wait_s: float = 0.0, poll_s: float = 0.5,
                  max_gap_s: float | None = None, max_position_error: float = 0.05, torque_limit=None):
         self.control_period, self.seed = check_period_and_seed(self.name, control_period, seed)
-        folder = exchange_dir or (os.path.join(run_dir, "replay") if run_dir else None)
-        if not folder:
-            raise ConfigError("replay plant: needs a run directory (topto plan sets it) or exchange_dir")
+        folder = exchange_folder(run_dir, exchange_dir)
         for key, value in (("wait_s", wait_s), ("poll_s", poll_s), ("max_position_error", max_position_error),
                            ("max_gap_s", 5 * self.control_period if max_gap_s is None else max_gap_s)):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1e7 \
@@ -85,6 +98,10 @@ class ReplayPlant(Plant):
         self.torque_limit = None if torque_limit is None else np.asarray(torque_limit, dtype=float)
         self._runs = 0
         self._closed = False
+
+    @property
+    def max_sample_gap(self) -> float:
+        return self.max_gap_s
 
     def run_folder(self, k: int) -> str:
         """Where run ``k``'s files are."""
@@ -100,14 +117,12 @@ class ReplayPlant(Plant):
         sent = os.path.join(folder, "trajectory.csv")
         self._hand_out(trajectory, folder, sent)
         log = os.path.join(folder, "torques.csv")
-        deadline = time.monotonic() + self.wait_s
-        while not os.path.exists(log) and time.monotonic() < deadline:
-            time.sleep(min(self.poll_s, max(deadline - time.monotonic(), 0.0)))
+        self._wait_for(log)
         if not os.path.exists(log):
             raise MeasurementPending(f"run the trajectory in {sent} on the robot and write its torque log "
                                      f"to {log}")
-        t, tau, q = read_torque_log(log, self.robot.joint_names, trajectory.duration, self.max_gap_s,
-                                    self.torque_limit, self.control_period)
+        t, tau, q, outside = read_torque_log(log, self.robot.joint_names, trajectory.duration, self.max_gap_s,
+                                             self.torque_limit, self.control_period)
         reference = trajectory.at(np.clip(t, 0.0, trajectory.duration)).q
         logged = q is not None
         if logged:
@@ -122,8 +137,21 @@ class ReplayPlant(Plant):
         self._runs += 1
         return Measurement(t=t, q=q, tau=tau, info={
             "plant": self.name, "log": log, "positions": "logged" if logged else "reference",
+            "samples_outside_trajectory": outside,
             "tracking_error_max": np.max(np.abs(error), axis=0).tolist(),
             "tracking_error_rms": np.sqrt(np.mean(error ** 2, axis=0)).tolist()})
+
+    def _wait_for(self, log: str) -> None:
+        """Wait up to ``wait_s`` for ``log``, then until its size holds for one poll
+        (a logger may still be writing it; writing elsewhere and renaming is safest)."""
+        deadline = time.monotonic() + self.wait_s
+        while not os.path.exists(log) and time.monotonic() < deadline:
+            time.sleep(min(self.poll_s, max(deadline - time.monotonic(), 0.0)))
+        if self.wait_s > 0 and os.path.exists(log):
+            size = -1
+            while size != os.path.getsize(log):
+                size = os.path.getsize(log)
+                time.sleep(self.poll_s)
 
     def _hand_out(self, trajectory, folder: str, sent: str) -> None:
         """Write the run's trajectory files, or check they are the ones already handed out."""

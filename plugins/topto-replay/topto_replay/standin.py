@@ -17,6 +17,8 @@ import numpy as np
 from topto.errors import ConfigError, read_text
 from topto.rundir import csv_text, trajectory_columns, write_csv
 
+from .plant import exchange_folder
+
 __all__ = ["answer_pending"]
 
 
@@ -30,12 +32,15 @@ def answer_pending(run_dir: str, plant: str = "mujoco", mismatch: str = "default
     if plant == "replay":
         raise ConfigError("replay-answer needs a simulated plant (mujoco, pybullet, pinocchio)")
     config = resume_config(run_dir)
+    if config.plant != "replay":
+        raise ConfigError(f"{run_dir} is a run on plant '{config.plant}', not on replay: nothing to answer")
     registry = get_registry()
     robot = load_robot(config.robot, registry)
     path = load_path(config, robot, registry)
     limits = resolve_limits(robot, config.velocity, config.acceleration, config.torque)
     written = []
-    for folder in sorted(glob.glob(os.path.join(run_dir, "replay", "run-*"))):
+    exchange = exchange_folder(run_dir, config.plant_options.get("exchange_dir"))
+    for folder in sorted(glob.glob(os.path.join(exchange, "run-*"))):
         log = os.path.join(folder, "torques.csv")
         if os.path.exists(log):
             continue
@@ -69,5 +74,8 @@ def register(cli) -> None:
         seed: int = typer.Option(0, help="Seed of its sensor noise (+ the run number)."),
     ):
         """Answer the pending replay runs of RUN_DIR with a simulated robot (to try the flow)."""
-        for log in answer_pending(run_dir, plant, mismatch, seed):
+        written = answer_pending(run_dir, plant, mismatch, seed)
+        for log in written:
             typer.echo(f"wrote {log}")
+        if not written:
+            typer.echo(f"no run of {run_dir} is waiting for a torque log")
