@@ -1,12 +1,13 @@
-"""Benchmark of the two-step method on MuJoCo (issue #3's bar).
+"""Benchmark of the two-step method on a simulated plant (issues #3 and #4's bars).
 
-For each paper path on the ``mujoco`` plant with the ``default`` mismatch profile,
+For each paper path on the plant (``--plant``, default ``mujoco``; ``pybullet``,
+``pinocchio``) with the ``default`` mismatch profile,
 runs ``topto plan`` through the Python API and prints: step-1 T and its peak
 measured |τ|/τmax, final T, the number of runs on the plant, learning time per
 interaction (step 1, then the mean relearn), plant time per interaction, and
 the total wall time. Numba compile time is measured apart.
 
-    python benchmarks/bench_interactions.py [--learner topto-sarsa] [--seed 0] [--json out.json]
+    python benchmarks/bench_interactions.py [--plant mujoco] [--learner topto-sarsa] [--seed 0] [--json out.json]
 """
 
 from __future__ import annotations
