@@ -13,6 +13,8 @@ def register_plants(register):
              summary="MuJoCo simulation of the URDF, servo tracking at 1 kHz, mismatch profile")
     register("pybullet", "topto.plants.pybullet_plant:PybulletPlant",
              summary="PyBullet simulation of the URDF, servo tracking at 1 kHz, mismatch profile")
+    register("can-servo", "topto.plants.can_servo:CanServoPlant",
+             summary="CiA 402 drives over CAN (python-can), CSP mode; simulated drives on the virtual bus")
 
 
 @hookimpl
@@ -49,3 +51,10 @@ def register_robots(register):
 
     for spec in BUILTIN_ROBOTS:
         register(spec)
+
+
+@hookimpl
+def register_commands(cli):
+    from .servo_sim.command import register
+
+    register(cli)

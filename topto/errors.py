@@ -68,6 +68,23 @@ class PlantError(ToptoError, RuntimeError):
     """A plant that failed during an execution or returned an invalid measurement."""
 
 
+class DriveFault(PlantError):
+    """A drive stopped a run: EMCY, fault state, missing TPDO, never enabled (servo plants).
+
+    Attributes:
+        node: CANopen node id of the drive.
+        kind: ``over-torque``, ``emcy``, ``fault``, ``tpdo-timeout`` or ``no-enable``.
+        code: The EMCY error code, if any.
+        measurement: The samples received before the fault (a partial
+            :class:`~topto.measurement.Measurement`), or None.
+    """
+
+    def __init__(self, message: str, *, node: int | None = None, kind: str = "fault", code: int | None = None,
+                 measurement=None):
+        super().__init__(message)
+        self.node, self.kind, self.code, self.measurement = node, kind, code, measurement
+
+
 class MeasurementPending(PlantError):
     """A plant handed the trajectory out and waits for its measurement (file exchange).
 

@@ -123,6 +123,7 @@ class Interaction:
             "samples": int(self.measurement.t.size),
             "tracking_error_max": info.get("tracking_error_max"),
             "tracking_error_rms": info.get("tracking_error_rms"),
+            "partial": bool(info.get("partial", False)),
         }
 
 
@@ -520,11 +521,19 @@ class _Loop:
         k = 0
         while True:
             say(f"run {k} on plant {self.plant_name}")
-            measurement, plant_s = self._execute(k, trajectory, sample)
+            measurement, plant_s, fault = self._execute(k, trajectory, sample)
             violations = find_violations(trajectory, measurement, self.limits["torque"])
-            done = violations.count == 0
+            done = violations.count == 0 and fault is None
             last = done or k + 1 >= runs
             marks, failure = np.zeros(self.problem.grid.shape, bool), None
+            if fault is not None and not self._goes_on_after(fault):
+                # The drives stopped the run: keep what they measured, then stop.
+                step = Interaction(k, learned, trajectory, measurement, violations, marks, plant_s)
+                interactions.append(step)
+                self._record(step, trajectory, sample, measurement)
+                self._finish(step, "plant-failed", str(fault))
+                raise PlantError(f"run {k} on plant '{self.plant_name}' failed: {fault} "
+                                 f"(the {measurement.t.size} samples before it are kept in {self.out})") from None
             if not last:
                 try:
                     marks = self._marks(learned.path, violations)
@@ -597,6 +606,13 @@ class _Loop:
         except MeasurementPending as exc:
             self._stop(f"run {k}: {exc}", "awaiting-measurement")
             raise MeasurementPending(f"run {k}: {exc}; then continue with: topto plan --resume {self.out}") from None
+        except PlantError as exc:
+            partial = getattr(exc, "measurement", None)
+            if partial is None or partial.dof != self.robot.dof:
+                self._stop(f"run {k}: {exc}", "plant-failed")
+                raise PlantError(f"run {k} on plant '{self.plant_name}' failed: {exc} "
+                                 f"(run directory {self.out})") from None
+            return partial, time.perf_counter() - t0, exc
         except ToptoError as exc:
             self._stop(f"run {k}: {exc}", "plant-failed")
             raise PlantError(f"run {k} on plant '{self.plant_name}' failed: {exc} "
@@ -610,7 +626,11 @@ class _Loop:
         if problem:
             self._stop(f"run {k}: {problem}", "plant-failed")
             raise PlantError(f"run {k} on plant '{self.plant_name}': {problem} (run directory {self.out})")
-        return measurement, plant_s
+        return measurement, plant_s, None
+
+    def _goes_on_after(self, fault) -> bool:
+        """An over-torque trip is a measurement too, when the plant was asked to go on after it."""
+        return getattr(fault, "kind", None) == "over-torque" and getattr(self.plant, "on_trip", "stop") == "mark"
 
     def _record(self, step: Interaction, trajectory, sample, measurement):
         folder = os.path.join(self.out, "interactions", f"{step.k:03d}")

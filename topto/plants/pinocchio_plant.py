@@ -81,6 +81,11 @@ class PinocchioPlant(SimulatedPlant):
                                  "tracking_error_max": zero.tolist(),
                                  "tracking_error_rms": zero.tolist()})
 
+    def true_torque(self, q, qd, qdd) -> np.ndarray:
+        """The perturbed arm's exact joint torques at one state, friction included [N·m]."""
+        tau = inverse_dynamics(self._model, self._data, np.atleast_2d(q), np.atleast_2d(qd), np.atleast_2d(qdd))[0]
+        return tau + self.perturbation.friction(qd)
+
     def describe(self) -> dict:
         return {"name": self.name, "control_period": self.control_period, "seed": self.seed,
                 "tracking": "ideal", "mismatch": self.perturbation.to_dict()}

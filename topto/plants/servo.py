@@ -37,6 +37,14 @@ TRACKING_MODES = ("closed-loop", "ideal")
 DIVERGED = 0.5
 
 
+class _OneSample:
+    """A reference of one or a few samples, for :meth:`ServoPlant._inverse`."""
+
+    def __init__(self, q, qd, qdd):
+        self.q, self.qd, self.qdd = q, qd, qdd
+        self.t = np.zeros(q.shape[0])
+
+
 class ServoPlant(SimulatedPlant):
     """A simulated arm with a mismatch profile, tracked by a servo or by exact inverse dynamics.
 
@@ -124,30 +132,51 @@ class ServoPlant(SimulatedPlant):
         # The servo runs at the physics rate on the exact reference (a drive
         # interpolates its setpoints); it is sampled at the control period.
         fine = trajectory.at(np.arange(ref.t.size * self.substeps) * h)
-        model, data = self.robot.model, self.robot.data
-        ff = inverse_dynamics(model, data, fine.q, fine.qd, fine.qdd)
-        kp, kd = self.gains(ref.q[0])
-        zero = np.zeros_like(ref.q[0])
-        hold = inverse_dynamics(model, data, ref.q[0], zero, zero)[0]
-        self._reset(ref.q[0])
-        for _ in range(int(round(self.settle_s / h))):
-            q, qd = self._state()
-            self._step(hold + kp * (fine.q[0] - q) - kd * qd)
+        ff = inverse_dynamics(self.robot.model, self.robot.data, fine.q, fine.qd, fine.qdd)
+        self.start_servo(ref.q[0])
         tau = np.empty_like(ref.q)
         measured_q = np.empty_like(ref.q)
         for i in range(fine.t.size):
-            q, qd = self._state()
-            error = fine.q[i] - q
-            command = ff[i] + kp * error + kd * (fine.qd[i] - qd)
+            q, command = self.servo_step(fine.q[i], fine.qd[i], ff[i])
             if i % self.substeps == 0:
                 k = i // self.substeps
                 measured_q[k], tau[k] = q, command
-                worst = float(np.max(np.abs(error)))
+                worst = float(np.max(np.abs(fine.q[i] - q)))
                 if not np.all(np.isfinite(command)) or not worst <= DIVERGED:
                     raise PlantError(f"{self.name} plant: the simulation diverged at t = {ref.t[k]:.4g} s "
                                      f"(tracking error {worst:.3g} rad)")
-            self._step(command)
         return tau, measured_q
+
+    # Step by step (what a drive simulator runs) -------------------------------------
+    def start_servo(self, q0) -> None:
+        """Put the arm at rest at ``q0`` [rad], gains for ``q0``, and hold it there for ``settle_s``
+        with gravity-only feedforward."""
+        q0 = np.asarray(q0, dtype=float)
+        self._kp, self._kd = self.gains(q0)
+        zero = np.zeros_like(q0)
+        hold = inverse_dynamics(self.robot.model, self.robot.data, q0, zero, zero)[0]
+        self._reset(q0)
+        for _ in range(int(round(self.settle_s / self.timestep))):
+            q, qd = self._state()
+            self._step(hold + self._kp * (q0 - q) - self._kd * qd)
+
+    def servo_position(self) -> np.ndarray:
+        """The simulated arm's joint positions now [rad]."""
+        return self._state()[0]
+
+    def true_torque(self, q, qd, qdd) -> np.ndarray:
+        """The plant's exact joint torques at one state (rigid body, rotor, friction) [N·m]."""
+        sample = _OneSample(np.atleast_2d(q), np.atleast_2d(qd), np.atleast_2d(qdd))
+        return self._inverse(sample)[0]
+
+    def servo_step(self, q_ref, qd_ref, feedforward) -> tuple[np.ndarray, np.ndarray]:
+        """One physics step (``timestep``) of the servo on the reference ``q_ref`` [rad],
+        ``qd_ref`` [rad/s] with ``feedforward`` torques [N·m]; return the joint positions at
+        the start of the step and the motor command over it [N·m] (after :meth:`start_servo`)."""
+        q, qd = self._state()
+        command = feedforward + self._kp * (q_ref - q) + self._kd * (qd_ref - qd)
+        self._step(command)
+        return q, command
 
     def describe(self) -> dict:
         return {"name": self.name, "control_period": self.control_period, "seed": self.seed,
