@@ -26,7 +26,7 @@ import numpy as np
 
 from . import __version__
 from .errors import ConfigError, LearningError, MeasurementPending, PlantError, ToptoError, first_line, read_text
-from .marking import find_violations
+from .marking import Violations, find_violations
 from .constraints import validate_limits
 from .problem import build_problem, check_grid_fits
 from .rundir import new_run_dir, trajectory_columns, write_csv, write_json
@@ -523,6 +523,12 @@ class _Loop:
             say(f"run {k} on plant {self.plant_name}")
             measurement, plant_s, fault = self._execute(k, trajectory, sample)
             violations = find_violations(trajectory, measurement, self.limits["torque"])
+            if fault is not None and self._goes_on_after(fault):
+                # The drive's own torque ceiling was exceeded at its last sample: a violation
+                # there, even when that sample's reading (noise, bias) is just under the limit.
+                over = violations.over.copy()
+                over[-1] = True
+                violations = Violations(violations.ratio, over, violations.segment)
             done = violations.count == 0 and fault is None
             last = done or k + 1 >= runs
             marks, failure = np.zeros(self.problem.grid.shape, bool), None

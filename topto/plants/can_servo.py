@@ -272,6 +272,11 @@ class CanServoPlant(Plant):
                     q.append(answers[0])
                     tau.append(answers[1])
         except DriveFault as fault:
+            sample = getattr(fault, "sample", None)
+            if sample is not None:                  # the samples of the SYNC the fault came at
+                t.append((cycle - first) * period)
+                q.append(sample[0])
+                tau.append(sample[1])
             fault.measurement = self._measurement(t, q, tau, partial=True, error=str(fault)) if t else None
             self._disable(quiet=True)
             raise
@@ -294,10 +299,13 @@ class CanServoPlant(Plant):
         missing = set(self.node_ids)
         deadline = time.monotonic() + self.tpdo_timeout_s
         when = f"t = {k * period:.4g} s" if k >= 0 else "before the run"
+        fault = None
         while missing:
             left = deadline - time.monotonic()
             msg = self._bus.recv(timeout=left) if left > 0 else None
             if msg is None:
+                if fault is not None:            # a faulted drive may send no TPDO: the EMCY says why
+                    raise fault
                 node = min(missing)
                 raise DriveFault(f"can-servo plant: node {node} ({self._joint(node)}): no TPDO within "
                                  f"{self.tpdo_timeout_s * 1e3:g} ms of the SYNC at {when}", node=node,
@@ -306,21 +314,25 @@ class CanServoPlant(Plant):
             if 0x081 <= cob <= 0x0FF and cob - 0x80 in self.node_ids:
                 node = cob - 0x80
                 code = struct.unpack_from("<H", bytes(msg.data).ljust(2, b"\0"))[0]
-                if code:
-                    raise DriveFault(f"can-servo plant: node {node} ({self._joint(node)}): EMCY 0x{code:04X} "
-                                     f"{C.EMCY_CODES.get(code, '')} at {when}".rstrip(), node=node,
-                                     kind="over-torque" if code == 0x8311 else "emcy", code=code)
+                if code and fault is None:
+                    # Read this SYNC's TPDOs first: the sample at the fault is the evidence.
+                    fault = DriveFault(f"can-servo plant: node {node} ({self._joint(node)}): EMCY 0x{code:04X} "
+                                       f"{C.EMCY_CODES.get(code, '')} at {when}".rstrip(), node=node,
+                                       kind="over-torque" if code == 0x8311 else "emcy", code=code)
             elif 0x181 <= cob <= 0x1FF and cob - 0x180 in missing:
                 node = cob - 0x180
                 j = self.node_ids.index(node)
                 status, position, torque = C.TPDO.unpack(msg.data)
                 state = C.statusword_state(status)
-                if state != "operation enabled":
-                    raise DriveFault(f"can-servo plant: node {node} ({self._joint(node)}) left Operation Enabled "
-                                     f"({state}) at {when}", node=node, kind="fault")
                 q[j] = self.scalings[j].radians(position)
                 tau[j] = self.scalings[j].newton_metres(torque)
                 missing.discard(node)
+                if state != "operation enabled" and fault is None:
+                    fault = DriveFault(f"can-servo plant: node {node} ({self._joint(node)}) left Operation "
+                                       f"Enabled ({state}) at {when}", node=node, kind="fault")
+        if fault is not None:
+            fault.sample = (q, tau) if k >= 0 else None
+            raise fault
         return q, tau
 
     def _enable(self) -> np.ndarray:

@@ -241,6 +241,8 @@ class DriveSet:
         key = (index, sub)
         if index == C.OD.STATUSWORD:
             node.od[key] = node.statusword()
+        if index == C.OD.POSITION_ACTUAL and self.history is None:     # at rest: where the arm is now
+            node.od[key] = node.scaling.counts(self.q[self.nodes.index(node)])
         if command & 0xE0 == 0x40:                                  # upload (read)
             if key not in node.od:
                 return self._send(reply, C.sdo_abort(index, sub, C.ABORT_NO_OBJECT))
@@ -264,6 +266,7 @@ class DriveSet:
                 node.od[C.OD.MODES_DISPLAY, 0] = value
             if index == C.OD.CONTROLWORD:
                 node.apply_controlword(value, self._refuses_enable(node))
+                self._brake_unless_enabled()
             return self._send(reply, struct.pack("<BHB", 0x60, index, sub) + bytes(4))
         self._send(reply, C.sdo_abort(index, sub, C.ABORT_GENERAL))
 
@@ -285,6 +288,12 @@ class DriveSet:
             node.od[index, sub] = value
             if index == C.OD.CONTROLWORD:
                 node.apply_controlword(value, self._refuses_enable(node))
+                self._brake_unless_enabled()
+
+    def _brake_unless_enabled(self) -> None:
+        """A drive out of Operation Enabled: the brakes hold the arm where it is (at rest)."""
+        if self.history is not None and not all(n.state == "operation enabled" for n in self.nodes):
+            self.history = None
 
     def _refuses_enable(self, node: _Node) -> bool:
         return any(f.kind == "no-enable" and f.node == node.id and self.enables >= f.after for f in self.faults)
@@ -363,6 +372,7 @@ class DriveSet:
         if node.state == "fault":
             return
         node.state = "fault"
+        self._brake_unless_enabled()
         node.od[C.OD.ERROR_CODE, 0] = code
         node.od[C.OD.ERROR_REGISTER, 0] = 0x01
         self._send(0x080 + node.id, struct.pack("<HB5x", code, 0x01))
@@ -385,8 +395,9 @@ def _bspline(p0, p1, p2, p3, u: float, period: float):
 
 
 def simulated_scalings(torque_limit, gear_ratio, counts_per_rev: int) -> list[C.DriveScaling]:
-    """The simulated motors: rated torque = half the joint's torque limit over the gear (a 2× peak)."""
-    return [C.DriveScaling(float(g), int(counts_per_rev), float(t) / float(g) / 2.0)
+    """The simulated motors: rated torque ≈ half the joint's torque limit over the gear (a 2×
+    peak), in whole mN·m as 0x6076 holds it (so the master's scaling is the drive's)."""
+    return [C.DriveScaling(float(g), int(counts_per_rev), max(1, round(float(t) / float(g) / 2.0 * 1000)) / 1000.0)
             for g, t in zip(gear_ratio, torque_limit)]
 
 

@@ -1,0 +1,244 @@
+"""The can-servo plant on real python-can buses against the simulated CiA 402 drives.
+
+In-process on the ``virtual`` interface, and once across processes through
+``topto servo-sim`` and python-can's ``socketcand`` interface on 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import struct
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+can = pytest.importorskip("can", reason="python-can is not installed")
+
+from topto import cia402 as C  # noqa: E402
+from topto.errors import ConfigError, PlantError  # noqa: E402
+from topto.pipeline import PlanConfig, plan  # noqa: E402
+from topto.plants.can_servo import CanServoPlant  # noqa: E402
+from topto.testing import demo_trajectory  # noqa: E402
+
+TORQUE = np.array([104, 103, 35, 8, 6.5, 6.5])
+
+
+def test_bus_load_six_axes_do_not_fit_a_1_ms_cycle_at_1_mbit():
+    assert C.frame_bits(0) == 55 and C.frame_bits(6) == 115 and C.frame_bits(8) == 135
+    load = C.bus_load(6, 1_000_000, 1e-3)
+    assert load.bits == 55 + 6 * (115 + 135) and load.load > 1.5
+    assert C.fitting_cycle(6, 1_000_000, 1e-3, 0.8) == pytest.approx(2e-3)
+    assert C.fitting_cycle(6, 500_000, 1e-3, 0.8) == pytest.approx(4e-3)
+    assert C.fitting_cycle(2, 1_000_000, 1e-3, 0.8) == pytest.approx(1e-3)
+
+
+def test_a_cycle_the_bus_cannot_carry_is_refused_saying_what_fits(robot):
+    with pytest.raises(ConfigError) as info:
+        CanServoPlant(robot, cycle_s=1e-3)
+    text = str(info.value)
+    assert "1555 bits per cycle" in text and "156%" in text and "a 2 ms cycle fits (78%)" in text
+    with CanServoPlant(robot) as plant:              # the default fits
+        assert plant.control_period == pytest.approx(2e-3) and plant.load.load <= 0.8
+
+
+def test_statusword_decoding_and_the_way_to_operation_enabled():
+    assert C.statusword_state(0x0250) == "switch on disabled"
+    assert C.statusword_state(0x0231) == "ready to switch on"
+    assert C.statusword_state(0x0233) == "switched on"
+    assert C.statusword_state(0x0237) == "operation enabled"
+    assert C.statusword_state(0x0218) == "fault"
+    assert [C.controlword_for(s) for s in ("switch on disabled", "ready to switch on", "switched on")] == \
+        [0x06, 0x07, 0x0F]
+
+
+def test_scaling_round_trips_within_one_count_and_one_permille():
+    s = C.DriveScaling(gear_ratio=120.0, counts_per_rev=1 << 17, rated_torque=1.3)
+    for q in (-2.5, -0.1, 0.0, 1e-4, 3.0):
+        assert abs(s.radians(s.counts(q)) - q) <= 0.5 * 2 * np.pi / (120 * (1 << 17)) + 1e-15
+    for tau in (-150.0, -3.2, 0.0, 47.9):
+        assert abs(s.newton_metres(s.permille(tau)) - tau) <= 0.5 * s.torque_step + 1e-12
+    assert s.permille(1e9) == 32767                       # int16 saturates
+
+
+@pytest.fixture(scope="module")
+def recorded_run(robot):
+    """One run with a bus monitor on the same virtual channel; mismatch none: no sensor noise."""
+    trajectory = demo_trajectory(robot)
+    channel = "topto-test-monitor"
+    monitor = can.Bus(interface="virtual", channel=channel)
+    plant = CanServoPlant(robot, channel=channel, mismatch="none", torque_limit=TORQUE)
+    try:
+        m = plant.execute(trajectory)
+        frames = []
+        while (msg := monitor.recv(timeout=0.0)) is not None:
+            frames.append(msg)
+        true_tau = np.array([tau for _, tau in plant._sim.true_torque])
+        scalings = plant.scalings
+    finally:
+        plant.close()
+        monitor.shutdown()
+    return trajectory, m, frames, true_tau, scalings
+
+
+def test_each_drive_is_configured_then_walked_to_operation_enabled(recorded_run):
+    _, _, frames, _, _ = recorded_run
+    for node in range(1, 7):
+        writes = [struct.unpack_from("<BHBi", bytes(f.data)) for f in frames
+                  if f.arbitration_id == 0x600 + node and f.data[0] & 0xE0 == 0x20]
+        objects = [(index, sub) for _, index, sub, _ in writes]
+        assert (C.OD.MODES_OF_OPERATION, 0) in objects and (C.OD.INTERPOLATION_PERIOD, 1) in objects
+        assert (C.OD.TPDO1_MAPPING, 3) in objects and (C.OD.MAX_TORQUE, 0) in objects
+        words = [value & 0xFFFF for _, index, _, value in writes if index == C.OD.CONTROLWORD]
+        assert words[:3] == [0x06, 0x07, 0x0F] and words[-1] == 0x07      # enable … then switch on (hold)
+        mode = next(v for _, i, _, v in writes if i == C.OD.MODES_OF_OPERATION) & 0xFF
+        assert mode == C.CSP
+    nmt = [bytes(f.data) for f in frames if f.arbitration_id == 0x000]
+    assert bytes([C.NMT.START, 0]) in nmt
+
+
+def test_pdo_content_and_scaling(recorded_run):
+    trajectory, m, frames, _, scalings = recorded_run
+    period = 2e-3
+    syncs = [k for k, f in enumerate(frames) if f.arbitration_id == 0x080]
+    assert len(syncs) >= m.t.size
+    # The last SYNC of the run: node 2's TPDO after it is the measurement's last sample.
+    last = syncs[-1]
+    tpdo = next(f for f in frames[last:] if f.arbitration_id == 0x182)
+    status, counts, permille = C.TPDO.unpack(tpdo.data)
+    assert C.statusword_state(status) == "operation enabled"
+    assert m.q[-1, 1] == pytest.approx(scalings[1].radians(counts), abs=1e-15)
+    assert m.tau[-1, 1] == pytest.approx(scalings[1].newton_metres(permille), abs=1e-12)
+    # The RPDO before the first run SYNC carries the setpoint two cycles ahead.
+    first = syncs[len(syncs) - m.t.size]
+    rpdo = [f for f in frames[:first] if f.arbitration_id == 0x201][-1]
+    word, target = C.RPDO.unpack(rpdo.data)
+    assert word == C.ENABLE_OPERATION and len(rpdo.data) == C.RPDO.size
+    assert target == scalings[0].counts(float(trajectory.at(np.array([2 * period])).q[0, 0]))
+    assert np.allclose(np.diff(m.t), period) and m.t[-1] >= trajectory.duration
+
+
+def test_measured_torques_are_the_backing_plants_within_the_quantisation(recorded_run):
+    trajectory, m, _, true_tau, scalings = recorded_run
+    run = true_tau[-m.t.size:]
+    step = np.array([s.torque_step for s in scalings])
+    assert np.all(np.abs(m.tau - run) <= 0.5 * step + 1e-9)
+    assert np.max(np.abs(m.q - trajectory.at(m.t).q)) < 5e-3          # the drives followed the setpoints
+    assert m.info["partial"] is False and m.info["cycle_s"] == pytest.approx(2e-3)
+
+
+def _plan(tmp_path, **options):
+    config = PlanConfig(path="line", plant="can-servo", learner="dp", out=str(tmp_path), max_interactions=20,
+                        plant_options=options)
+    return config
+
+
+def test_line_on_can_servo_ends_violation_free(tmp_path):
+    result = plan(_plan(tmp_path))
+    final = result.summary["final"]
+    assert final["status"] == "violation-free" and final["violations"] == 0
+    assert result.summary["interactions"][0]["violations"] > 0
+    assert result.summary["plant_info"]["bus_load"] == pytest.approx(0.7775)
+
+
+def test_over_torque_trip_stops_the_loop_and_keeps_the_partial_run(tmp_path):
+    with pytest.raises(PlantError, match=r"node 2 \(joint2\): EMCY 0x8311 excess torque"):
+        plan(_plan(tmp_path, trip=1.0))
+    summary = json.load(open(tmp_path / "summary.json"))
+    assert summary["final"]["status"] == "plant-failed" and "0x8311" in summary["final"]["error"]
+    (record,) = summary["interactions"]
+    assert record["partial"] is True and 0 < record["samples"]
+    rows = open(tmp_path / "interactions" / "000" / "measurement.csv").read().splitlines()
+    assert len(rows) == record["samples"] + 1
+    trajectory_rows = open(tmp_path / "interactions" / "000" / "trajectory.csv").read().splitlines()
+    assert len(rows) < len(trajectory_rows) // 2             # the run was cut at the trip
+
+
+def test_over_torque_trip_can_mark_and_go_on(tmp_path):
+    result = plan(_plan(tmp_path, trip=1.0, on_trip="mark"))
+    runs = result.summary["interactions"]
+    assert runs[0]["partial"] is True and runs[0]["marked"] > 0
+    assert result.summary["final"]["status"] == "violation-free" and runs[-1]["partial"] is False
+
+
+def _lead_in(robot, start) -> int:
+    """Cycles a first run spends before its first measured sample: the move from the
+    simulator's home (0) to ``start`` and the hold there (as the plant computes them)."""
+    from topto.plants.can_servo import APPROACH_SPEED, LEAD, _approach
+
+    home = np.clip(np.zeros(robot.dof), robot.position_lower, robot.position_upper)
+    approach = _approach(home, start, APPROACH_SPEED * robot.velocity, 2e-3)
+    return approach.shape[0] + int(round(0.2 / 2e-3)) + LEAD + 1
+
+
+@pytest.mark.parametrize("fault, message, samples", [
+    # No TPDO at t = 0.1 s: the 50 samples before it.
+    ("tpdo-stop", r"node 4 \(joint4\): no TPDO within 50 ms of the SYNC at t = 0.1 s", 50),
+    # SYNC lost at t = 0.1 s: the drives still answered that SYNC, so its sample is kept too.
+    ("sync-loss", r"node 2 \(joint2\): EMCY 0x8700 SYNC lost .* at t = 0.1 s", 51),
+])
+def test_faults_in_a_run_keep_the_samples_before_them(robot, line_path, tmp_path, fault, message, samples):
+    node = 4 if fault == "tpdo-stop" else 2
+    after = _lead_in(robot, line_path.q(0.0)[0]) + 50            # 50 cycles (0.1 s) into run 0
+    with pytest.raises(PlantError, match=message):
+        plan(_plan(tmp_path, sim_faults=[f"{fault}:node={node},after={after}"]))
+    summary = json.load(open(tmp_path / "summary.json"))
+    (record,) = summary["interactions"]
+    assert record["partial"] is True and record["samples"] == samples
+    assert summary["final"]["status"] == "plant-failed"
+    rows = open(tmp_path / "interactions" / "000" / "measurement.csv").read().splitlines()
+    assert len(rows) == samples + 1
+
+
+def test_a_node_that_never_enables_stops_the_loop_and_loses_no_run(tmp_path):
+    """Node 3 enables for run 0 and not for run 1: run 0 stays recorded."""
+    proc = subprocess.run([sys.executable, "-m", "topto.cli", "plan", "--plant", "can-servo", "--path", "line",
+                           "--learner", "dp", "--out", str(tmp_path), "--plant-opt", 'sim_faults=["no-enable:node=3,after=1"]'],
+                          capture_output=True, text=True)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("topto:")]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert "node 3 (joint3) did not reach Operation Enabled within 1 s (it is in switched on)" in lines[0]
+    summary = json.load(open(tmp_path / "summary.json"))
+    assert len(summary["interactions"]) == 1 and summary["interactions"][0]["partial"] is False
+    assert os.path.isfile(tmp_path / "interactions" / "000" / "measurement.csv")
+    assert summary["final"]["status"] == "plant-failed"
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"bitrate": 2_000_000}, "bitrate must be an integer in [10000, 1000000]"),
+    ({"node_ids": "1,2,3"}, "node_ids needs 6 distinct integers"),
+    ({"on_trip": "ignore"}, "on_trip must be stop or mark"),
+    ({"trip": 0.5}, "trip must be a number in [1, 100]"),
+    ({"interface": "socketcand", "host": "192.168.1.20"}, "socketcand host must be loopback"),
+    ({"simulate": "replay"}, "needs a simulated plant"),
+    ({"sim_faults": ["melt:node=1"]}, "fault kind must be one of"),
+])
+def test_bad_options_are_one_line_errors(robot, options, message):
+    from topto.errors import ToptoError
+
+    with pytest.raises(ToptoError) as info:
+        CanServoPlant(robot, **options)
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_across_processes_through_socketcand_on_loopback(robot):
+    """`topto servo-sim` in its own process; the plant reaches it with python-can's socketcand interface."""
+    proc = subprocess.Popen([sys.executable, "-m", "topto.cli", "servo-sim", "--port", "0", "--duration", "120",
+                             "--mismatch", "none"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        port = int(re.search(r"socketcand on 127\.0\.0\.1:(\d+)", line).group(1))
+        trajectory = demo_trajectory(robot)
+        with CanServoPlant(robot, interface="socketcand", channel="can0", host="127.0.0.1", port=port,
+                           torque_limit=TORQUE) as plant:
+            assert plant.lockstep and plant.simulate is None
+            m = plant.execute(trajectory)
+        assert m.t[-1] >= trajectory.duration and np.max(np.abs(m.q - trajectory.at(m.t).q)) < 5e-3
+        model = robot.inverse_dynamics(*(lambda r: (r.q, r.qd, r.qdd))(trajectory.at(m.t)))
+        assert np.linalg.norm(m.tau - model) / np.linalg.norm(model) < 0.2
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
