@@ -137,7 +137,7 @@ class CanServoPlant(Plant):
             if host not in ("127.0.0.1", "::1", "localhost"):
                 raise ConfigError(f"can-servo plant: socketcand host must be loopback here, got {host!r}")
             kwargs.update(host=host, port=int(port), tcp_tune=True)
-        elif interface != "virtual":
+        elif interface not in ("virtual", "socketcan"):     # socketcan's bitrate is set with ip link
             kwargs["bitrate"] = bitrate
         try:
             self._bus = can.Bus(**kwargs)
