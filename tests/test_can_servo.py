@@ -136,17 +136,31 @@ def _plan(tmp_path, **options):
     return config
 
 
-def test_line_on_can_servo_ends_violation_free(tmp_path):
-    result = plan(_plan(tmp_path))
-    final = result.summary["final"]
+def test_topto_plan_can_servo_line_ends_violation_free(tmp_path):
+    from typer.testing import CliRunner
+
+    from topto.cli import app
+
+    result = CliRunner().invoke(app, ["plan", "--plant", "can-servo", "--path", "line", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    summary = json.load(open(tmp_path / "summary.json"))
+    final = summary["final"]
     assert final["status"] == "violation-free" and final["violations"] == 0
-    assert result.summary["interactions"][0]["violations"] > 0
-    assert result.summary["plant_info"]["bus_load"] == pytest.approx(0.7775)
+    assert summary["interactions"][0]["violations"] > 0 and summary["learner"] == "topto-sarsa"
+    assert summary["plant_info"]["bus_load"] == pytest.approx(0.7775)
+    assert all(r["samples"] >= r["T"] / 2e-3 for r in summary["interactions"])     # every 2 ms cycle
 
 
 def test_over_torque_trip_stops_the_loop_and_keeps_the_partial_run(tmp_path):
-    with pytest.raises(PlantError, match=r"node 2 \(joint2\): EMCY 0x8311 excess torque"):
-        plan(_plan(tmp_path, trip=1.0))
+    from typer.testing import CliRunner
+
+    from topto.cli import app
+
+    result = CliRunner().invoke(app, ["plan", "--plant", "can-servo", "--path", "line", "--learner", "dp",
+                                      "--plant-opt", "trip=1.0", "--out", str(tmp_path)])
+    lines = [ln for ln in result.stderr.splitlines() if ln.startswith("topto:")]
+    assert result.exit_code == 2 and len(lines) == 1
+    assert re.search(r"node 2 \(joint2\): EMCY 0x8311 excess torque .*samples before it are kept", lines[0])
     summary = json.load(open(tmp_path / "summary.json"))
     assert summary["final"]["status"] == "plant-failed" and "0x8311" in summary["final"]["error"]
     (record,) = summary["interactions"]
