@@ -190,7 +190,7 @@ def _lead_in(robot, start) -> int:
 
 @pytest.mark.parametrize("fault, message, samples", [
     # No TPDO at t = 0.1 s: the 50 samples before it.
-    ("tpdo-stop", r"node 4 \(joint4\): no TPDO within 50 ms of the SYNC at t = 0.1 s", 50),
+    ("tpdo-stop", r"node 4 \(joint4\): no TPDO within 200 ms of the SYNC at t = 0.1 s", 50),
     # SYNC lost at t = 0.1 s: the drives still answered that SYNC, so its sample is kept too.
     ("sync-loss", r"node 2 \(joint2\): EMCY 0x8700 SYNC lost .* at t = 0.1 s", 51),
 ])
@@ -198,7 +198,7 @@ def test_faults_in_a_run_keep_the_samples_before_them(robot, line_path, tmp_path
     node = 4 if fault == "tpdo-stop" else 2
     after = _lead_in(robot, line_path.q(0.0)[0]) + 50            # 50 cycles (0.1 s) into run 0
     with pytest.raises(PlantError, match=message):
-        plan(_plan(tmp_path, sim_faults=[f"{fault}:node={node},after={after}"]))
+        plan(_plan(tmp_path, sim_faults=[f"{fault}:node={node},after={after}"], tpdo_timeout_s=0.2))
     summary = json.load(open(tmp_path / "summary.json"))
     (record,) = summary["interactions"]
     assert record["partial"] is True and record["samples"] == samples

@@ -78,7 +78,8 @@ class CanServoPlant(Plant):
         on_trip: ``stop`` (default) ends the loop on an over-torque trip; ``mark``
             marks the states the trip reached and goes on.
         settle_s: Hold at the path's start before a run [s].
-        tpdo_timeout_s: Longest wait for the TPDOs of a SYNC [s].
+        tpdo_timeout_s: Longest wait for the TPDOs of a SYNC [s] (default 50 ms on a real
+            bus, 1 s against a simulator, whose clock is simulated).
         enable_timeout_s: Longest wait for Operation Enabled [s].
         sim_faults: Faults the simulator injects (``KIND:node=N,after=K``; see
             :class:`topto.servo_sim.drives.Fault`), for tests.
@@ -91,7 +92,7 @@ class CanServoPlant(Plant):
                  bitrate: int = 1_000_000, host: str = "127.0.0.1", port: int = 29536, node_ids=None,
                  cycle_s: float | None = None, max_bus_load: float = 0.8, gear_ratio=100.0,
                  counts_per_rev: int = 1 << 20, simulate: str | None = None, trip: float = 2.0,
-                 on_trip: str = "stop", settle_s: float = 0.2, tpdo_timeout_s: float = 0.05,
+                 on_trip: str = "stop", settle_s: float = 0.2, tpdo_timeout_s: float | None = None,
                  enable_timeout_s: float = 1.0, sim_faults=()):
         import can
 
@@ -106,6 +107,9 @@ class CanServoPlant(Plant):
         if isinstance(counts_per_rev, bool) or not isinstance(counts_per_rev, int) or counts_per_rev < 1:
             raise ConfigError(f"can-servo plant: counts_per_rev must be an integer ≥ 1, got {counts_per_rev!r}")
         self.counts_per_rev = counts_per_rev
+        simulated = (simulate is not None or interface in ("virtual", "socketcand"))
+        if tpdo_timeout_s is None:       # a simulator's time is simulated: a busy host is no fault
+            tpdo_timeout_s = 1.0 if simulated else 0.05
         for key, value, low, high in (("max_bus_load", max_bus_load, 0.01, 1.0), ("trip", trip, 1.0, 100.0),
                                       ("settle_s", settle_s, 0.0, 10.0), ("tpdo_timeout_s", tpdo_timeout_s, 1e-4, 10.0),
                                       ("enable_timeout_s", enable_timeout_s, 1e-3, 60.0)):

@@ -291,9 +291,20 @@ class DriveSet:
                 self._brake_unless_enabled()
 
     def _brake_unless_enabled(self) -> None:
-        """A drive out of Operation Enabled: the brakes hold the arm where it is (at rest)."""
-        if self.history is not None and not all(n.state == "operation enabled" for n in self.nodes):
+        """A drive out of Operation Enabled: the brakes hold the arm where it is (at rest).
+        Every drive enabled: the servo takes the arm over, at rest (settling now, not in a SYNC)."""
+        enabled = all(n.state == "operation enabled" for n in self.nodes)
+        if self.history is not None and not enabled:
             self.history = None
+        elif self.history is None and enabled:
+            self._take_over()
+
+    def _take_over(self) -> None:
+        self.history = np.repeat(self.q[None, :], 4, axis=0)
+        if self._servo:
+            self.plant.start_servo(self.q)
+        self.enabled_syncs = 0
+        self.enables += 1
 
     def _refuses_enable(self, node: _Node) -> bool:
         return any(f.kind == "no-enable" and f.node == node.id and self.enables >= f.after for f in self.faults)
@@ -306,12 +317,8 @@ class DriveSet:
         tau = np.zeros(len(self.nodes))
         if moving:
             target = np.array([node.scaling.radians(node.od[C.OD.TARGET_POSITION, 0]) for node in self.nodes])
-            if self.history is None:                 # just enabled: the servo takes over at rest
-                self.history = np.repeat(self.q[None, :], 4, axis=0)
-                if self._servo:
-                    self.plant.start_servo(self.q)
-                self.enabled_syncs = 0
-                self.enables += 1
+            if self.history is None:                 # enabled by RPDO controlword
+                self._take_over()
             self.history = np.vstack([self.history[1:], target])
             tau = self._advance()
             self.enabled_syncs += 1
