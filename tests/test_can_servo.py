@@ -91,13 +91,20 @@ def test_each_drive_is_configured_then_walked_to_operation_enabled(recorded_run)
                   if f.arbitration_id == 0x600 + node and f.data[0] & 0xE0 == 0x20]
         objects = [(index, sub) for _, index, sub, _ in writes]
         assert (C.OD.MODES_OF_OPERATION, 0) in objects and (C.OD.INTERPOLATION_PERIOD, 1) in objects
-        assert (C.OD.TPDO1_MAPPING, 3) in objects and (C.OD.MAX_TORQUE, 0) in objects
+        assert (C.OD.TPDO1_MAPPING, 3) in objects
+        assert objects.index((C.OD.TPDO1_COMM, 1)) < objects.index((C.OD.TPDO1_MAPPING, 0))   # invalidated first
+        invalid = [v for _, i, sub, v in writes if (i, sub) == (C.OD.TPDO1_COMM, 1)]
+        assert invalid[0] & C.PDO_INVALID and invalid[-1] == 0x180 + node                   # valid again
+        reads = [struct.unpack_from("<BHB", bytes(f.data))[1:] for f in frames
+                 if f.arbitration_id == 0x600 + node and f.data[0] == 0x40]
+        assert (C.OD.MAX_TORQUE, 0) in reads and (C.OD.RATED_TORQUE, 0) in reads
         words = [value & 0xFFFF for _, index, _, value in writes if index == C.OD.CONTROLWORD]
         assert words[:3] == [0x06, 0x07, 0x0F] and words[-1] == 0x07      # enable … then switch on (hold)
         mode = next(v for _, i, _, v in writes if i == C.OD.MODES_OF_OPERATION) & 0xFF
         assert mode == C.CSP
     nmt = [bytes(f.data) for f in frames if f.arbitration_id == 0x000]
-    assert bytes([C.NMT.START, 0]) in nmt
+    assert all(bytes([C.NMT.START, node]) in nmt for node in range(1, 7))
+    assert not any(frame[1] == 0 for frame in nmt)          # addressed to our nodes, never to all
 
 
 def test_pdo_content_and_scaling(recorded_run):
@@ -227,6 +234,11 @@ def test_a_node_that_never_enables_stops_the_loop_and_loses_no_run(tmp_path):
     ({"on_trip": "ignore"}, "on_trip must be stop or mark"),
     ({"trip": 0.5}, "trip must be a number in [1, 100]"),
     ({"interface": "socketcand", "host": "192.168.1.20"}, "socketcand host must be loopback"),
+    ({"interface": "socketcand", "port": "abc"}, "port must be an integer"),
+    ({"interface": "socketcan", "simulate": "mujoco"}, "simulate runs drives on the virtual bus only"),
+    ({"cycle_s": 0.0025}, "cycle_s must be a multiple of the control period"),
+    ({"pace": "fast"}, "pace must be realtime or lockstep"),
+    ({"sim_faults": ["no-enable:node=9"]}, "names node 9, not one of"),
     ({"simulate": "replay"}, "needs a simulated plant"),
     ({"sim_faults": ["melt:node=1"]}, "fault kind must be one of"),
 ])
@@ -247,7 +259,7 @@ def test_across_processes_through_socketcand_on_loopback(robot):
         port = int(re.search(r"socketcand on 127\.0\.0\.1:(\d+)", line).group(1))
         trajectory = demo_trajectory(robot)
         with CanServoPlant(robot, interface="socketcand", channel="can0", host="127.0.0.1", port=port,
-                           torque_limit=TORQUE) as plant:
+                           torque_limit=TORQUE, pace="lockstep") as plant:   # the simulator's clock is the SYNC
             assert plant.lockstep and plant.simulate is None
             m = plant.execute(trajectory)
         assert m.t[-1] >= trajectory.duration and np.max(np.abs(m.q - trajectory.at(m.t).q)) < 5e-3
@@ -256,3 +268,75 @@ def test_across_processes_through_socketcand_on_loopback(robot):
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_a_stale_sdo_reply_on_the_bus_is_not_taken_for_the_answer(robot):
+    """A late reply to an earlier read of 0x6064 (3 rad) must not become the target position."""
+    trajectory = demo_trajectory(robot)
+    channel = "topto-test-stale"
+    with CanServoPlant(robot, channel=channel, torque_limit=TORQUE) as plant:
+        injector = can.Bus(interface="virtual", channel=channel)
+        try:
+            counts = plant.scalings[0].counts(3.0)
+            stale = struct.pack("<BHBi", 0x43, C.OD.POSITION_ACTUAL, 0, counts)
+            injector.send(can.Message(arbitration_id=0x581, data=stale, is_extended_id=False))
+            m = plant.execute(trajectory)            # no jump to 3 rad, no trip
+        finally:
+            injector.shutdown()
+    assert np.max(np.abs(m.q - trajectory.at(m.t).q)) < 5e-3
+
+
+def _states(plant):
+    return [node.state for node in plant._sim.nodes]
+
+
+def test_no_drive_is_left_enabled_when_one_cannot_be(robot):
+    trajectory = demo_trajectory(robot)
+    with CanServoPlant(robot, torque_limit=TORQUE, sim_faults=["no-enable:node=3,after=1"]) as plant:
+        plant.execute(trajectory)
+        with pytest.raises(PlantError, match=r"node 3 \(joint3\) did not reach Operation Enabled"):
+            plant.execute(trajectory)
+        assert "operation enabled" not in _states(plant)
+
+
+def test_a_drive_dropping_out_without_emcy_is_seen_in_its_statusword(robot):
+    """A safe-torque-off input: the drive leaves Operation Enabled and says nothing else."""
+    with CanServoPlant(robot, torque_limit=TORQUE, sim_faults=["disable:node=5,after=300"]) as plant:
+        with pytest.raises(PlantError, match=r"node 5 \(joint5\) left Operation Enabled \(switch on disabled\)"):
+            plant.execute(demo_trajectory(robot))
+        assert "operation enabled" not in _states(plant)
+
+
+def test_a_tripped_drive_is_not_reset_without_consent(robot, line_path):
+    from topto.learners.dp import DPLearner
+    from topto.problem import build_problem
+
+    from conftest import paper_constraints
+
+    problem = build_problem(paper_constraints(robot, line_path), 350, 500)
+    trajectory = DPLearner().learn(problem).trajectory(problem, line_path)
+    with CanServoPlant(robot, torque_limit=TORQUE, trip=1.0) as plant:
+        with pytest.raises(PlantError, match="0x8311"):
+            plant.execute(trajectory)
+        with pytest.raises(PlantError, match=r"node 2 \(joint2\) is in fault 0x8311 .*reset_faults=true"):
+            plant.execute(trajectory)
+        plant.reset_faults = True                    # what --plant-opt reset_faults=true sets
+        with pytest.raises(PlantError, match="0x8311"):   # reset, enabled, moved — and tripped again
+            plant.execute(trajectory)
+
+
+def test_setpoints_beyond_int32_counts_are_refused_before_anything_moves(robot):
+    with CanServoPlant(robot, torque_limit=TORQUE, gear_ratio=25000.0) as plant:
+        with pytest.raises(ConfigError, match=r"beyond 0x607A's int32: lower gear_ratio"):
+            plant.execute(demo_trajectory(robot))
+        assert "operation enabled" not in _states(plant) and plant._sim.enables == 0
+
+
+def test_real_time_pacing_runs_one_sync_per_cycle(robot):
+    """The path a real bus takes (here against the in-process drives): SYNCs on a clock."""
+    trajectory = demo_trajectory(robot)
+    with CanServoPlant(robot, torque_limit=TORQUE, pace="realtime", tpdo_timeout_s=0.5) as plant:
+        assert not plant.lockstep
+        m = plant.execute(trajectory)
+    assert m.t[-1] >= trajectory.duration and m.info["late_syncs"] >= 0
+    assert np.max(np.abs(m.q - trajectory.at(m.t).q)) < 5e-3

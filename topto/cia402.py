@@ -57,6 +57,8 @@ class OD:
 
 #: Modes of operation (0x6060).
 CSP = 8
+#: COB-ID bit 31 of a PDO communication parameter: the PDO is not valid (CiA 301).
+PDO_INVALID = 0x80000000
 
 #: The CiA 402 power state machine's states, decoded from the statusword.
 STATE = ("not ready to switch on", "switch on disabled", "ready to switch on", "switched on",
@@ -102,6 +104,7 @@ EMCY_CODES = {
     0x8311: "excess torque (over-torque trip)",
     0x8700: "SYNC lost (no SYNC within the watchdog time)",
     0x8611: "following error",
+    0x6100: "internal software error",
     0x0000: "error reset / no error",
 }
 
@@ -236,7 +239,8 @@ def sdo_abort(index: int, sub: int, code: int) -> bytes:
 
 
 #: SDO abort codes used.
-ABORT_NO_OBJECT, ABORT_READ_ONLY, ABORT_VALUE_RANGE, ABORT_GENERAL = 0x06020000, 0x06010002, 0x06090030, 0x08000000
+ABORT_NO_OBJECT, ABORT_READ_ONLY, ABORT_VALUE_RANGE, ABORT_GENERAL, ABORT_STATE = (
+    0x06020000, 0x06010002, 0x06090030, 0x08000000, 0x08000022)
 
 
 def parse_sdo_response(data: bytes) -> tuple[str, int, int, bytes | int]:

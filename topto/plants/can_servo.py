@@ -93,7 +93,8 @@ class CanServoPlant(Plant):
                  cycle_s: float | None = None, max_bus_load: float = 0.8, gear_ratio=100.0,
                  counts_per_rev: int = 1 << 20, simulate: str | None = None, trip: float = 2.0,
                  on_trip: str = "stop", settle_s: float = 0.2, tpdo_timeout_s: float | None = None,
-                 enable_timeout_s: float = 1.0, sim_faults=()):
+                 enable_timeout_s: float = 1.0, pace: str | None = None, reset_faults: bool = False,
+                 sim_faults=()):
         import can
 
         self._can = can
@@ -107,9 +108,19 @@ class CanServoPlant(Plant):
         if isinstance(counts_per_rev, bool) or not isinstance(counts_per_rev, int) or counts_per_rev < 1:
             raise ConfigError(f"can-servo plant: counts_per_rev must be an integer ≥ 1, got {counts_per_rev!r}")
         self.counts_per_rev = counts_per_rev
-        simulated = (simulate is not None or interface in ("virtual", "socketcand"))
+        if simulate is not None and interface != "virtual":
+            raise ConfigError(f"can-servo plant: simulate runs drives on the virtual bus only, not on "
+                              f"{interface} (start topto servo-sim for simulated drives elsewhere)")
+        if pace not in (None, "realtime", "lockstep"):
+            raise ConfigError(f"can-servo plant: pace must be realtime or lockstep, got {pace!r}")
+        # Lock-step (the next SYNC once every TPDO is in) only against simulated drives, whose
+        # clock is the SYNC count; real drives get SYNC in real time, one per cycle.
+        self.lockstep = (pace or ("lockstep" if interface == "virtual" else "realtime")) == "lockstep"
         if tpdo_timeout_s is None:       # a simulator's time is simulated: a busy host is no fault
-            tpdo_timeout_s = 1.0 if simulated else 0.05
+            tpdo_timeout_s = 1.0 if self.lockstep else 0.05
+        if not isinstance(reset_faults, bool):
+            raise ConfigError(f"can-servo plant: reset_faults must be true or false, got {reset_faults!r}")
+        self.reset_faults = reset_faults
         for key, value, low, high in (("max_bus_load", max_bus_load, 0.01, 1.0), ("trip", trip, 1.0, 100.0),
                                       ("settle_s", settle_s, 0.0, 10.0), ("tpdo_timeout_s", tpdo_timeout_s, 1e-4, 10.0),
                                       ("enable_timeout_s", enable_timeout_s, 1e-3, 60.0)):
@@ -126,21 +137,26 @@ class CanServoPlant(Plant):
         self.base_period = base
         self.control_period = self._cycle(base, cycle_s)
         self.load = C.bus_load(dof, bitrate, self.control_period)
+        self.ceiling = self.trip * self.torque_limit        # the hard torque ceiling [N·m]
+        self.late_syncs = 0
         self.interface = interface
         self.simulate = simulate if simulate is not None else ("mujoco" if interface == "virtual" else None)
         if interface == "virtual" and not self.simulate:
             raise ConfigError("can-servo plant: the virtual bus has no drives; give simulate=mujoco|pybullet|pinocchio")
-        self.lockstep = self.simulate is not None or interface == "socketcand"
         self._bus = self._sim = None
         self._runs = 0
         self._closed = False
-        channel = channel or (f"topto-{uuid.uuid4().hex[:8]}" if interface == "virtual" else None)
+        channel = channel or (f"topto-{uuid.uuid4().hex[:8]}" if interface == "virtual" else
+                              "can0" if interface == "socketcand" else None)
         self.channel = channel
         kwargs = {"interface": interface, "channel": channel}
         if interface == "socketcand":
-            if host not in ("127.0.0.1", "::1", "localhost"):
-                raise ConfigError(f"can-servo plant: socketcand host must be loopback here, got {host!r}")
-            kwargs.update(host=host, port=int(port), tcp_tune=True)
+            # python-can's socketcand client opens IPv4 sockets only.
+            if host not in ("127.0.0.1", "localhost"):
+                raise ConfigError(f"can-servo plant: socketcand host must be loopback (127.0.0.1) here, got {host!r}")
+            if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
+                raise ConfigError(f"can-servo plant: port must be an integer in [1, 65535], got {port!r}")
+            kwargs.update(host="127.0.0.1", port=port, tcp_tune=True)
         elif interface not in ("virtual", "socketcan"):     # socketcan's bitrate is set with ip link
             kwargs["bitrate"] = bitrate
         try:
@@ -163,6 +179,9 @@ class CanServoPlant(Plant):
             return fits
         if isinstance(cycle_s, bool) or not isinstance(cycle_s, (int, float)) or not 1e-4 <= cycle_s <= 0.1:
             raise ConfigError(f"can-servo plant: cycle_s must be a number in [0.0001, 0.1] s, got {cycle_s!r}")
+        if abs(cycle_s / base - round(cycle_s / base)) > 1e-6:
+            raise ConfigError(f"can-servo plant: cycle_s must be a multiple of the control period "
+                              f"{base:g} s, got {cycle_s!r}")
         load = C.bus_load(dof, self.bitrate, cycle_s)
         if load.load > self.max_bus_load:
             raise ConfigError(
@@ -190,33 +209,43 @@ class CanServoPlant(Plant):
         for k, node in enumerate(self.node_ids):
             self._nmt(C.NMT.PRE_OPERATIONAL, node)
             self._sdo_write(node, C.OD.MODES_OF_OPERATION, 0, C.CSP, 1, signed=True)
+            shown = self._sdo_read(node, C.OD.MODES_DISPLAY, 0, 1, signed=True)
+            if shown != C.CSP:
+                raise PlantError(f"can-servo plant: node {node} ({self.robot.joint_names[k]}) shows mode {shown} "
+                                 f"(0x6061), not {C.CSP} (cyclic synchronous position)")
             self._sdo_write(node, C.OD.INTERPOLATION_PERIOD, 1, value, 1)
             self._sdo_write(node, C.OD.INTERPOLATION_PERIOD, 2, exponent, 1, signed=True)
             self._sdo_write(node, C.OD.COMM_CYCLE_PERIOD, 0, cycle_us, 4)
             for comm, mapping, layout, cob in ((C.OD.RPDO1_COMM, C.OD.RPDO1_MAPPING, C.RPDO, 0x200),
                                                (C.OD.TPDO1_COMM, C.OD.TPDO1_MAPPING, C.TPDO, 0x180)):
+                # CiA 301 remapping: invalidate the PDO (COB-ID bit 31), clear, map, count, validate.
+                self._sdo_write(node, comm, 1, C.PDO_INVALID | (cob + node), 4)
                 self._sdo_write(node, mapping, 0, 0, 1)
                 for sub, entry in enumerate(layout.mapping_values(), start=1):
                     self._sdo_write(node, mapping, sub, entry, 4)
                 self._sdo_write(node, mapping, 0, len(layout.entries), 1)
-                self._sdo_write(node, comm, 1, cob + node, 4)
                 self._sdo_write(node, comm, 2, 1, 1)                     # synchronous, every SYNC
+                self._sdo_write(node, comm, 1, cob + node, 4)
             rated = self._sdo_read(node, C.OD.RATED_TORQUE, 0, 4) / 1000.0     # mN·m → N·m
             if rated <= 0:
                 raise PlantError(f"can-servo plant: node {node} ({self.robot.joint_names[k]}) reports a rated "
                                  f"torque of 0 (0x6076): configure the drive")
             scaling = C.DriveScaling(float(self.gear_ratio[k]), self.counts_per_rev, rated)
-            ceiling = min(65535, int(round(self.trip * self.torque_limit[k] / scaling.torque_step)))
-            self._sdo_write(node, C.OD.MAX_TORQUE, 0, ceiling, 2)
+            # 0x6072 clamps (or trips) the drive's torque: lower it to the ceiling, never raise it.
+            configured = self._sdo_read(node, C.OD.MAX_TORQUE, 0, 2)
+            ceiling = min(configured, 32767, int(round(self.ceiling[k] / scaling.torque_step)))
+            if ceiling != configured:
+                self._sdo_write(node, C.OD.MAX_TORQUE, 0, ceiling, 2)
             scalings.append(scaling)
-        self._nmt(C.NMT.START, 0)
+        for node in self.node_ids:
+            self._nmt(C.NMT.START, node)
         return scalings
 
     # Bus primitives ---------------------------------------------------------------------
     def _send(self, cob_id: int, data: bytes) -> None:
         try:
             self._bus.send(self._can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
-        except self._can.CanError as exc:
+        except (self._can.CanError, OSError) as exc:
             raise PlantError(f"can-servo plant: sending 0x{cob_id:03X} failed: {exc}") from None
 
     def _nmt(self, command: int, node: int) -> None:
@@ -225,8 +254,24 @@ class CanServoPlant(Plant):
     def _joint(self, node: int) -> str:
         return self.robot.joint_names[self.node_ids.index(node)]
 
+    def _drain(self) -> list:
+        """Take every frame already received (late replies, an earlier run's TPDOs); return EMCYs."""
+        emcy = []
+        while (msg := self._bus.recv(timeout=0.0)) is not None:
+            if self._ours(msg) and 0x081 <= msg.arbitration_id <= 0x0FF:
+                emcy.append(msg)
+        return emcy
+
+    @staticmethod
+    def _ours(msg) -> bool:
+        """A data frame with an 11-bit identifier (nothing else is CANopen's)."""
+        return not (msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame)
+
     def _sdo(self, node: int, request: bytes, what: str, timeout: float = 0.5):
+        """One expedited SDO transfer; only the reply to this very request is taken."""
+        self._drain()
         self._send(0x600 + node, request)
+        want_upload, index_sub = request[0] == 0x40, request[1:4]
         deadline = time.monotonic() + timeout
         while True:
             left = deadline - time.monotonic()
@@ -234,11 +279,17 @@ class CanServoPlant(Plant):
             if msg is None:
                 raise PlantError(f"can-servo plant: node {node} ({self._joint(node)}) did not answer the SDO "
                                  f"{what} within {timeout:g} s: is the drive powered, its node id and bitrate right?")
-            if msg.arbitration_id == 0x580 + node:
+            if msg.arbitration_id != 0x580 + node or not self._ours(msg) or len(msg.data) != 8 \
+                    or bytes(msg.data[1:4]) != index_sub:
+                continue
+            try:
                 kind, index, sub, payload = C.parse_sdo_response(msg.data)
-                if kind == "abort":
-                    raise PlantError(f"can-servo plant: node {node} ({self._joint(node)}) refused {what}: "
-                                     f"SDO abort 0x{payload:08X}")
+            except ValueError:
+                continue
+            if kind == "abort":
+                raise PlantError(f"can-servo plant: node {node} ({self._joint(node)}) refused {what}: "
+                                 f"SDO abort 0x{payload:08X}")
+            if (kind == "upload") == want_upload:
                 return payload
 
     def _sdo_write(self, node, index, sub, value, size, signed=False) -> None:
@@ -256,18 +307,27 @@ class CanServoPlant(Plant):
         if trajectory.path.dof != self.robot.dof:
             raise ConfigError(f"trajectory has {trajectory.path.dof} joints, the robot {self.robot.dof}")
         self._runs += 1
-        actual = self._enable()
-        start = trajectory.path.q(0.0)[0]
         period = self.control_period
-        approach = _approach(actual, start, APPROACH_SPEED * self.velocity_limit, period)
-        hold = np.repeat(start[None, :], int(round(self.settle_s / period)) + LEAD + 1, axis=0)
+        start = trajectory.path.q(0.0)[0]
         steps = int(math.ceil(trajectory.duration / period - 1e-9))
         times = np.arange(steps + LEAD + 1) * period
         run = trajectory.at(np.minimum(times, trajectory.duration)).q
-        stream = np.vstack([approach, hold, run])
-        first = approach.shape[0] + hold.shape[0]          # cycle of the run's first sample
-        t, q, tau = [], [], []
+        self._check_counts(run)
+        self._drain()
         try:
+            actual = self._enable()
+        except BaseException:
+            self._stop_drives()                 # the drives already enabled must not stay so
+            raise
+        t, q, tau = [], [], []
+        cycle, first = 0, 0
+        try:
+            approach = _approach(actual, start, APPROACH_SPEED * self.velocity_limit, period)
+            hold = np.repeat(start[None, :], int(round(self.settle_s / period)) + LEAD + 1, axis=0)
+            stream = np.vstack([approach, hold, run])
+            self._check_counts(stream)
+            first = approach.shape[0] + hold.shape[0]          # cycle of the run's first sample
+            self.late_syncs = 0
             for cycle in range(first + steps + 1):
                 target = stream[min(cycle + LEAD, stream.shape[0] - 1)]
                 answers = self._cycle_once(target, cycle - first, trajectory)
@@ -275,25 +335,57 @@ class CanServoPlant(Plant):
                     t.append((cycle - first) * period)
                     q.append(answers[0])
                     tau.append(answers[1])
+            # An EMCY right after the last SYNC still belongs to this run.
+            time.sleep(min(period, 0.01))
+            for msg in self._drain():
+                self._raise_emcy(msg, f"t = {t[-1]:.4g} s (after the last SYNC)")
         except DriveFault as fault:
             sample = getattr(fault, "sample", None)
-            if sample is not None:                  # the samples of the SYNC the fault came at
+            if sample is not None and cycle >= first:     # the samples of the SYNC the fault came at
                 t.append((cycle - first) * period)
                 q.append(sample[0])
                 tau.append(sample[1])
             fault.measurement = self._measurement(t, q, tau, partial=True, error=str(fault)) if t else None
-            self._disable(quiet=True)
+            self._stop_drives()
+            raise
+        except BaseException:
+            self._stop_drives()
             raise
         self._disable()
         return self._measurement(t, q, tau)
+
+    def _check_counts(self, setpoints) -> None:
+        """Every setpoint fits 0x607A (int32 counts), or the joint is named before anything moves."""
+        limit = 2 ** 31 - 1
+        for j, scaling in enumerate(self.scalings):
+            worst = float(np.max(np.abs(setpoints[:, j]))) if setpoints.size else 0.0
+            if abs(scaling.counts(worst)) > limit:
+                raise ConfigError(f"can-servo plant: {self.robot.joint_names[j]} at {worst:.4g} rad is "
+                                  f"{scaling.counts(worst)} counts, beyond 0x607A's int32: lower gear_ratio "
+                                  f"or counts_per_rev")
+
+    def _stop_drives(self) -> None:
+        """After an error: quick stop, then Switched On, every drive, whatever answers."""
+        for word in (C.QUICK_STOP, C.SWITCH_ON):
+            for node in self.node_ids:
+                try:
+                    self._sdo_write(node, C.OD.CONTROLWORD, 0, word, 2)
+                except PlantError:
+                    pass
 
     def _cycle_once(self, target, k: int, trajectory):
         """One bus cycle: RPDOs, SYNC, every TPDO; returns measured ``(q, tau)``."""
         period = self.control_period
         if not self.lockstep:
-            wait = self._next_sync - time.perf_counter()
+            now = time.perf_counter()
+            wait = self._next_sync - now
             if wait > 0:
                 time.sleep(wait)
+            elif wait < -0.5 * period:
+                # Late by more than half a cycle: no burst of SYNCs to catch up (the drives
+                # interpolate one setpoint per SYNC); start the schedule again from now.
+                self.late_syncs += 1
+                self._next_sync = now
             self._next_sync += period
         for j, node in enumerate(self.node_ids):
             counts = self.scalings[j].counts(float(target[j]))
@@ -302,7 +394,7 @@ class CanServoPlant(Plant):
         q, tau = np.empty(len(self.node_ids)), np.empty(len(self.node_ids))
         missing = set(self.node_ids)
         deadline = time.monotonic() + self.tpdo_timeout_s
-        when = f"t = {k * period:.4g} s" if k >= 0 else "before the run"
+        when = f"t = {k * period:.4g} s" if k >= 0 else "the move to the start"
         fault = None
         while missing:
             left = deadline - time.monotonic()
@@ -315,15 +407,12 @@ class CanServoPlant(Plant):
                                  f"{self.tpdo_timeout_s * 1e3:g} ms of the SYNC at {when}", node=node,
                                  kind="tpdo-timeout")
             cob = msg.arbitration_id
+            if not self._ours(msg):
+                continue
             if 0x081 <= cob <= 0x0FF and cob - 0x80 in self.node_ids:
-                node = cob - 0x80
-                code = struct.unpack_from("<H", bytes(msg.data).ljust(2, b"\0"))[0]
-                if code and fault is None:
-                    # Read this SYNC's TPDOs first: the sample at the fault is the evidence.
-                    fault = DriveFault(f"can-servo plant: node {node} ({self._joint(node)}): EMCY 0x{code:04X} "
-                                       f"{C.EMCY_CODES.get(code, '')} at {when}".rstrip(), node=node,
-                                       kind="over-torque" if code == 0x8311 else "emcy", code=code)
-            elif 0x181 <= cob <= 0x1FF and cob - 0x180 in missing:
+                # Read this SYNC's TPDOs first: the sample at the fault is the evidence.
+                fault = fault or self._emcy_fault(msg, when)
+            elif 0x181 <= cob <= 0x1FF and cob - 0x180 in missing and len(msg.data) == C.TPDO.size:
                 node = cob - 0x180
                 j = self.node_ids.index(node)
                 status, position, torque = C.TPDO.unpack(msg.data)
@@ -334,10 +423,33 @@ class CanServoPlant(Plant):
                 if state != "operation enabled" and fault is None:
                     fault = DriveFault(f"can-servo plant: node {node} ({self._joint(node)}) left Operation "
                                        f"Enabled ({state}) at {when}", node=node, kind="fault")
+        if fault is None:
+            over = np.abs(tau) > self.ceiling
+            if np.any(over):                   # the hard torque ceiling, enforced by the master
+                j = int(np.argmax(np.abs(tau) / self.ceiling))
+                node = self.node_ids[j]
+                fault = DriveFault(f"can-servo plant: node {node} ({self._joint(node)}): torque {tau[j]:.4g} N·m "
+                                   f"over the ceiling {self.ceiling[j]:.4g} N·m (trip × limit) at {when}",
+                                   node=node, kind="over-torque")
         if fault is not None:
             fault.sample = (q, tau) if k >= 0 else None
             raise fault
         return q, tau
+
+    def _emcy_fault(self, msg, when: str):
+        """The DriveFault an EMCY frame reports (None for an error reset, code 0)."""
+        node = msg.arbitration_id - 0x80
+        code = struct.unpack_from("<H", bytes(msg.data).ljust(2, b"\0"))[0]
+        if not code:
+            return None
+        return DriveFault(f"can-servo plant: node {node} ({self._joint(node)}): EMCY 0x{code:04X} "
+                          f"{C.EMCY_CODES.get(code, '')} at {when}".replace("  ", " "), node=node,
+                          kind="over-torque" if code == 0x8311 else "emcy", code=code)
+
+    def _raise_emcy(self, msg, when: str) -> None:
+        fault = self._emcy_fault(msg, when) if msg.arbitration_id - 0x80 in self.node_ids else None
+        if fault is not None:
+            raise fault
 
     def _enable(self) -> np.ndarray:
         """Every drive to Operation Enabled, its target at its position; returns the positions [rad]."""
@@ -356,16 +468,22 @@ class CanServoPlant(Plant):
                                      f"Enabled within {self.enable_timeout_s:g} s (it is in {state})",
                                      node=node, kind="no-enable")
                 word = C.controlword_for(state)
+                if state == "fault":
+                    code = self._sdo_read(node, C.OD.ERROR_CODE, 0, 2)
+                    if not (self.reset_faults or (self.on_trip == "mark" and code == 0x8311)):
+                        raise DriveFault(f"can-servo plant: node {node} ({self._joint(node)}) is in fault 0x{code:04X} "
+                                         f"{C.EMCY_CODES.get(code, '')}: clear it at the drive, or reset it with "
+                                         f"--plant-opt reset_faults=true".replace("  ", " "),
+                                         node=node, kind="fault", code=code)
+                    self._sdo_write(node, C.OD.CONTROLWORD, 0, 0, 2)    # a fault reset is a rising edge of bit 7
                 if word is not None:
-                    if state == "fault":            # a fault reset needs a rising edge of bit 7
-                        self._sdo_write(node, C.OD.CONTROLWORD, 0, 0, 2)
                     self._sdo_write(node, C.OD.CONTROLWORD, 0, word, 2)
                 time.sleep(0.001)
         self._next_sync = time.perf_counter()
         return actual
 
     def _disable(self, quiet: bool = False) -> None:
-        """Back to Switched On (the drives hold; no SYNC is needed)."""
+        """Back to Switched On: no torque, the brakes hold the arm; no SYNC is needed."""
         for node in self.node_ids:
             try:
                 self._sdo_write(node, C.OD.CONTROLWORD, 0, C.SWITCH_ON, 2)
@@ -375,7 +493,7 @@ class CanServoPlant(Plant):
 
     def _measurement(self, t, q, tau, partial: bool = False, error: str | None = None) -> Measurement:
         info = {"plant": self.name, "cycle_s": self.control_period, "bus_load": self.load.load,
-                "partial": partial}
+                "partial": partial, "late_syncs": self.late_syncs}
         if error:
             info["error"] = error
         return Measurement(t=np.array(t), q=np.array(q), tau=np.array(tau), info=info)
@@ -391,7 +509,8 @@ class CanServoPlant(Plant):
                 "bus_bits_per_cycle": self.load.bits, "bus_load": self.load.load,
                 "max_bus_load": self.max_bus_load, "gear_ratio": self.gear_ratio.tolist(),
                 "counts_per_rev": self.counts_per_rev, "lead_cycles": LEAD, "trip": self.trip,
-                "on_trip": self.on_trip, "lockstep": self.lockstep, "simulate": self.simulate}
+                "on_trip": self.on_trip, "lockstep": self.lockstep, "simulate": self.simulate,
+                "reset_faults": self.reset_faults, "torque_ceiling": self.ceiling.tolist()}
         if self._sim is not None:
             info["simulator"] = self._sim.plant.describe()
         return info
@@ -403,11 +522,13 @@ class CanServoPlant(Plant):
             self._sim = None
         if self._bus is not None:
             try:
-                self._nmt(C.NMT.PRE_OPERATIONAL, 0)
+                for node in self.node_ids:
+                    self._nmt(C.NMT.PRE_OPERATIONAL, node)
             except PlantError:
                 pass
-            self._bus.shutdown()
-            self._bus = None
+            finally:
+                self._bus.shutdown()
+                self._bus = None
 
 
 def _node_ids(node_ids, dof: int) -> list[int]:

@@ -55,14 +55,15 @@ class Fault:
     """A fault to inject on ``node``. Kinds: ``no-enable`` (does not reach Operation Enabled
     once it has been enabled ``after`` times), ``tpdo-stop`` (sends no TPDO after ``after``
     SYNCs of a run), ``sync-loss`` (declares SYNC lost after ``after`` SYNCs of a run:
-    EMCY 0x8700, fault)."""
+    EMCY 0x8700, fault), ``disable`` (drops to Switch On Disabled after ``after`` SYNCs,
+    with no EMCY, as on a safe-torque-off input)."""
 
     kind: str
     node: int
     after: int = 0
 
 
-FAULT_KINDS = ("no-enable", "tpdo-stop", "sync-loss")
+FAULT_KINDS = ("no-enable", "tpdo-stop", "sync-loss", "disable")
 
 
 def parse_fault(text: str) -> Fault:
@@ -184,9 +185,10 @@ class DriveSet:
         """Stop answering, release the bus and the backing plant."""
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        self.bus.shutdown()
-        self.plant.close()
+            self._thread.join(timeout=5.0)
+        if self._thread is None or not self._thread.is_alive():
+            self.bus.shutdown()
+            self.plant.close()
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -194,8 +196,13 @@ class DriveSet:
                 msg = self.bus.recv(timeout=0.05)
             except can.CanError:
                 break
-            if msg is not None and not msg.is_error_frame:
+            if msg is None or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                continue
+            try:
                 self.handle(msg)
+            except Exception:           # a simulator bug must look like a drive fault, not silence
+                for node in self.nodes:
+                    self._fault(node, 0x6100)
 
     def _send(self, cob_id: int, data: bytes) -> None:
         try:
@@ -214,7 +221,7 @@ class DriveSet:
             self._sdo(self.by_id[cob - 0x600], bytes(msg.data))
         else:
             for node in self.nodes:
-                if cob == node.od[C.OD.RPDO1_COMM, 1] and node.nmt == C.NMT.OPERATIONAL:
+                if cob == node.od[C.OD.RPDO1_COMM, 1] and node.nmt == C.NMT.OPERATIONAL:   # valid: bit 31 clear
                     self._rpdo(node, bytes(msg.data))
 
     def _nmt(self, data: bytes) -> None:
@@ -261,6 +268,10 @@ class DriveSet:
             value = int.from_bytes(data[4:4 + n], "little", signed=signed)
             if index == C.OD.MODES_OF_OPERATION and value != C.CSP:
                 return self._send(reply, C.sdo_abort(index, sub, C.ABORT_VALUE_RANGE))
+            comm = {C.OD.RPDO1_MAPPING: C.OD.RPDO1_COMM, C.OD.TPDO1_MAPPING: C.OD.TPDO1_COMM}.get(index)
+            if comm is not None and not node.od[comm, 1] & C.PDO_INVALID:
+                # CiA 301: a PDO is remapped only while invalid (COB-ID bit 31 set).
+                return self._send(reply, C.sdo_abort(index, sub, C.ABORT_STATE))
             node.od[key] = value
             if index == C.OD.MODES_OF_OPERATION:
                 node.od[C.OD.MODES_DISPLAY, 0] = value
@@ -300,7 +311,10 @@ class DriveSet:
             self._take_over()
 
     def _take_over(self) -> None:
-        self.history = np.repeat(self.q[None, :], 4, axis=0)
+        # The drives' position loops start on their targets (0x607A): a master that did not
+        # set them to the actual positions makes the arm jump, as a real drive would.
+        targets = np.array([n.scaling.radians(n.od[C.OD.TARGET_POSITION, 0]) for n in self.nodes])
+        self.history = np.repeat(targets[None, :], 4, axis=0)
         if self._servo:
             self.plant.start_servo(self.q)
         self.enabled_syncs = 0
@@ -321,15 +335,24 @@ class DriveSet:
                 self._take_over()
             self.history = np.vstack([self.history[1:], target])
             tau = self._advance()
+            reference = self.history[1].copy()          # where the arm should be at this SYNC
             self.enabled_syncs += 1
+            if not np.all(np.isfinite(tau)) or np.max(np.abs(self.q_at_sync - reference)) > 0.5:
+                tau = np.nan_to_num(tau, nan=0.0, posinf=0.0, neginf=0.0)
+                for node in self.nodes:                 # the arm left its setpoints: following error
+                    self._fault(node, 0x8611)
             for k, node in enumerate(self.nodes):
                 limit = node.od[C.OD.MAX_TORQUE, 0] * node.scaling.torque_step
                 if abs(tau[k]) > limit:
                     self._fault(node, 0x8311)
             for fault in self.faults:
-                if fault.kind == "sync-loss" and self.enabled_syncs > fault.after and \
-                        self.by_id[fault.node].state == "operation enabled":
-                    self._fault(self.by_id[fault.node], 0x8700)
+                node = self.by_id[fault.node]
+                if self.enabled_syncs > fault.after and node.state == "operation enabled":
+                    if fault.kind == "sync-loss":
+                        self._fault(node, 0x8700)
+                    elif fault.kind == "disable":
+                        node.state = "switch on disabled"
+                        self._brake_unless_enabled()
         else:
             self.history = None                      # brakes hold the arm
         period = self._period()
@@ -340,10 +363,11 @@ class DriveSet:
             node.od[C.OD.STATUSWORD, 0] = node.statusword()
             stopped = any(f.kind == "tpdo-stop" and f.node == node.id and self.enabled_syncs > f.after
                           for f in self.faults)
-            if node.nmt == C.NMT.OPERATIONAL and not stopped:
+            valid = not node.od[C.OD.TPDO1_COMM, 1] & C.PDO_INVALID
+            if node.nmt == C.NMT.OPERATIONAL and not stopped and valid:
                 layout = node.layout(C.OD.TPDO1_MAPPING)
                 values = [node.od[index, sub] for index, sub, _, _ in layout.entries]
-                self._send(node.od[C.OD.TPDO1_COMM, 1], layout.pack(*values))
+                self._send(node.od[C.OD.TPDO1_COMM, 1] & 0x7FF, layout.pack(*values))
         if moving:
             self.true_torque.append((self.enabled_syncs * period, tau))
 
@@ -416,6 +440,9 @@ def start_drives(channel: str, robot, simulate: str, *, mismatch, torque_limit, 
     from ..plugins import get_registry
 
     registry = registry or get_registry()
+    torque_limit = np.asarray(torque_limit, dtype=float)
+    if torque_limit.shape != (robot.dof,) or not np.all(np.isfinite(torque_limit)) or np.any(torque_limit <= 0):
+        raise ConfigError(f"drive simulator: torque limits must be {robot.dof} positive numbers")
     if simulate not in registry.names("plant") or simulate in ("can-servo", "replay"):
         raise ConfigError(f"the drive simulator needs a simulated plant (mujoco, pybullet, pinocchio), "
                           f"got {simulate!r}")
@@ -425,11 +452,18 @@ def start_drives(channel: str, robot, simulate: str, *, mismatch, torque_limit, 
             parsed.append(item if isinstance(item, Fault) else parse_fault(item))
         except ValueError as exc:
             raise ConfigError(f"drive simulator: {exc}") from None
+        if parsed[-1].node not in node_ids:
+            raise ConfigError(f"drive simulator: fault {item!r} names node {parsed[-1].node}, not one of "
+                              f"{', '.join(map(str, node_ids))}")
     backing = registry.get("plant", simulate)(robot, control_period=control_period, seed=seed, mismatch=mismatch,
                                               torque_limit=torque_limit, velocity_limit=velocity_limit)
     home = np.clip(np.zeros(robot.dof), robot.position_lower, robot.position_upper)
-    drives = DriveSet(can.Bus(interface="virtual", channel=channel), backing, node_ids,
-                      simulated_scalings(torque_limit, gear_ratio, counts_per_rev), home,
-                      max_torque=trip * np.asarray(torque_limit, dtype=float), faults=parsed, seed=seed)
+    scalings = simulated_scalings(torque_limit, gear_ratio, counts_per_rev)
+    bus = can.Bus(interface="virtual", channel=channel)
+    drives = DriveSet(bus, backing, node_ids, scalings, home, max_torque=trip * torque_limit, faults=parsed,
+                      seed=seed)
+    for node in drives.nodes:        # a drive's own position actual at power-on
+        node.od[C.OD.POSITION_ACTUAL, 0] = node.od[C.OD.TARGET_POSITION, 0] = node.scaling.counts(
+            home[drives.nodes.index(node)])
     return drives.start()
 

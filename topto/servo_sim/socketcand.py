@@ -19,6 +19,7 @@ import can
 
 __all__ = ["SocketcandServer", "LOOPBACK"]
 
+#: Where the simulator may listen. (python-can's socketcand client connects over IPv4 only.)
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
 
 
@@ -64,16 +65,22 @@ class SocketcandServer:
 
     def _serve(self, conn: socket.socket) -> None:
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        reader = _Reader(conn)
+        conn.settimeout(0.5)                    # so that stop() is seen by a silent client's thread
+        reader = _Reader(conn, self._stop)
         try:
             conn.sendall(b"< hi >")
-            if not reader.next().startswith("< open "):
+            if not (reader.next() or "").startswith("< open "):
+                conn.close()
                 return
             conn.sendall(b"< ok >")
             if reader.next() != "< rawmode >":
+                conn.close()
                 return
-            bus = can.Bus(interface="virtual", channel=self.channel)
+            # The bus opens after the last "< ok >" is sent: python-can's client reads that
+            # reply alone and compares it exactly, so no frame may follow it in the same read.
             conn.sendall(b"< ok >")
+            time.sleep(0.05)
+            bus = can.Bus(interface="virtual", channel=self.channel)
         except OSError:
             conn.close()
             return
@@ -110,14 +117,20 @@ class SocketcandServer:
 
 
 class _Reader:
-    """``< … >`` messages from a socket, one at a time (None when the peer closes)."""
+    """``< … >`` messages from a socket, one at a time (None when the peer closes or the
+    server stops)."""
 
-    def __init__(self, conn):
-        self.conn, self.buffer = conn, ""
+    def __init__(self, conn, stop):
+        self.conn, self.buffer, self.stop = conn, "", stop
 
     def next(self) -> str | None:
         while ">" not in self.buffer:
-            chunk = self.conn.recv(4096)
+            if self.stop.is_set():
+                return None
+            try:
+                chunk = self.conn.recv(4096)
+            except socket.timeout:
+                continue
             if not chunk:
                 return None
             self.buffer += chunk.decode("ascii", "replace")
