@@ -92,6 +92,7 @@ def plan(
     config_file: Optional[str] = typer.Option(None, "--config", help="TOML file of these options (the command line wins)."),
     out_dir: Optional[str] = typer.Option(None, "--out", help="Run directory (default: runs/plan-<time>)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
+    baseline: Optional[str] = typer.Option(None, "--baseline", help="Model-based planners to compare, run on the plant after the loop: toppra, dp-torque (comma-separated)."),
     resume: Optional[str] = typer.Option(None, "--resume", help="Run directory of an earlier plan to continue, with its own configuration (e.g. once a replay plant's measurement is there)."),
 ):
     """Learn the kinematic time-optimal trajectory (step 1), then run it on the plant,
@@ -114,6 +115,7 @@ def plan(
         "torque": parse_floats(torque_limit, "--torque-limit"),
         "control_period": control_period, "out": out_dir, "mismatch": mismatch,
         "max_interactions": max_interactions, "marking": marking,
+        "baselines": [b.strip() for b in baseline.split(",") if b.strip()] if baseline else None,
     }
     if resume is not None:
         option = {"velocity": "vel-limit", "acceleration": "acc-limit", "torque": "torque-limit"}
@@ -212,6 +214,19 @@ def print_summary(summary: dict, run_dir: str) -> None:
         joints.add_row(name, f"{s1['peak_velocity_ratio'][k]:.3f}", f"{s1['peak_acceleration_ratio'][k]:.3f}",
                        cell(first, k), cell(last, k))
     out.print(joints)
+    if summary.get("baselines"):
+        table = Table(title="model-based baselines (planned on the nominal model, run on the plant)")
+        for col in ("method", "T [s]", "vs final", "plan time", "samples over a limit", "max |τ|/τmax measured"):
+            table.add_column(col, justify="right")
+        for name, b in summary["baselines"].items():
+            if "T" not in b or not b.get("executed"):
+                table.add_row(name, f"{b['T']:.4f}" if "T" in b else "", "", "", "", b.get("error", ""))
+                continue
+            worst = max(b["max_torque_ratio"])
+            versus = f"{(b['T'] / final['T'] - 1) * 100:+.2f}%" if "T" in final else ""
+            table.add_row(name, f"{b['T']:.4f}", versus, f"{b['plan_s']:.3f} s", str(b["violations"]),
+                          f"[red]{worst:.4g}[/red]" if worst > 1 else f"{worst:.3f}")
+        out.print(table)
     if final.get("status") == "max-interactions":
         out.print(f"the loop reached --max-interactions ({final['interactions']}) with "
                   f"{final['violations']} samples still over a limit")

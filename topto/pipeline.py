@@ -82,6 +82,9 @@ class PlanConfig:
     max_interactions: int = DEFAULT_MAX_INTERACTIONS
     #: Marking strategy of step 2.
     marking: str = "paper"
+    #: Model-based planners (``toppra``, ``dp-torque``) planned on the nominal model and run
+    #: on the plant after the loop, for comparison.
+    baselines: list = field(default_factory=list)
 
 
 @dataclass
@@ -408,6 +411,13 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     runs = config.max_interactions
     if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 100_000:
         raise ConfigError(f"max interactions must be an integer in [1, 100000], got {runs!r}")
+    from .baselines import BASELINES
+
+    if not isinstance(config.baselines, (list, tuple)):
+        raise ConfigError(f"baselines must be a list of names, got {config.baselines!r}")
+    unknown = [str(b) for b in config.baselines if b not in BASELINES]
+    if unknown:
+        raise ConfigError(f"unknown baseline {', '.join(unknown)} (known: {', '.join(BASELINES)})")
     out = _prepare_out(config.out)
     record = _plan_record(out, config)
     _refuse_another_run(out, record)
@@ -501,6 +511,12 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         loop = _Loop(out, summary, robot, limits, plant, config.plant, marking, on_interaction)
         interactions = loop.run(problem, learner, learned, path, trajectory, sample, runs, say,
                                 progress)
+        if config.baselines:
+            summary["baselines"] = {}
+            for name in config.baselines:
+                say(f"baseline {name} on the nominal model")
+                summary["baselines"][name] = _baseline(name, path, limits, robot, problem.grid.shape, plant)
+                write_json(os.path.join(out, "summary.json"), summary)
     first = interactions[0]
     return PlanResult(config, summary, out, robot, path, loop.problem, learned, trajectory, sample,
                       first.measurement, interactions)
@@ -690,6 +706,31 @@ class _Loop:
         self.summary["final"] = {"status": status, "error": error,
                                  "interactions": len(self.summary["interactions"])}
         write_json(os.path.join(self.out, "summary.json"), self.summary)
+
+
+def _baseline(name: str, path, limits, robot, grid, plant) -> dict:
+    """Plan ``name`` on the nominal model, run it on the plant (through the safety gate),
+    and report what the plant measured."""
+    from .baselines import run_baseline
+
+    try:
+        result = run_baseline(name, path, limits, robot.model, tuple(grid))
+    except ToptoError as exc:
+        return {"error": first_line(exc)}
+    record = {"T": result.trajectory.duration, "plan_s": result.plan_s, "model": "nominal",
+              "model_peak_ratio": result.model_peak_ratio.tolist(), "limit_shrink": result.shrink}
+    gate = result.trajectory.sample(min(plant.control_period, 1e-3))
+    try:
+        check_before_execution(gate, robot, limits)
+        measurement = plant.execute(result.trajectory)
+    except ToptoError as exc:
+        record["executed"] = False
+        record["error"] = first_line(exc)
+        return record
+    violations = find_violations(result.trajectory, measurement, limits["torque"])
+    record.update(executed=True, violations=violations.count,
+                  max_torque_ratio=violations.peak_ratio.tolist(), samples=int(measurement.t.size))
+    return record
 
 
 def _measurement_problem(measurement, trajectory, dof: int, plant) -> str | None:

@@ -1,0 +1,90 @@
+"""Model-based baselines: torque rows from the model, within limits under it, toppra ≈ dp, in plan."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from topto.baselines import TorqueConstraints, run_baseline
+from topto.baselines.model import model_peaks
+from topto.errors import ConfigError
+from topto.pipeline import resolve_limits
+from topto.safety import check_before_execution
+
+pytest.importorskip("toppra", reason="the toppra package is not installed")
+
+
+@pytest.fixture(scope="module")
+def limits(robot):
+    return resolve_limits(robot)
+
+
+def test_torque_rows_are_the_inverse_dynamics(robot, cosine_path, limits):
+    """a s̈ + b ṡ² + c equals RNEA (rotor inertia and Coulomb included) at random states."""
+    coulomb = np.array([2.0, 2.0, 0.7, 0.16, 0.13, 0.13])
+    constraints = TorqueConstraints(cosine_path, limits["velocity"], limits["acceleration"], model=robot.model,
+                                    torque=limits["torque"], coulomb=coulomb)
+    rng = np.random.default_rng(0)
+    s = rng.uniform(0, 1, 20)
+    sd, sdd = rng.uniform(0.1, 2.0, 20), rng.uniform(-5, 5, 20)
+    a, b, c = constraints.torque_terms(s)
+    q, dq, ddq = cosine_path.derivatives(s)
+    qd, qdd = dq * sd[:, None], dq * sdd[:, None] + ddq * (sd ** 2)[:, None]
+    expected = robot.inverse_dynamics(q, qd, qdd) + coulomb * np.sign(qd)
+    assert np.allclose(a * sdd[:, None] + b * (sd ** 2)[:, None] + c, expected, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["toppra", "dp-torque"])
+@pytest.mark.parametrize("which", ["line", "cosine"])
+def test_baselines_keep_every_limit_of_the_model_they_were_given(robot, line_path, cosine_path, limits,
+                                                                  name, which):
+    path, grid = (line_path, (350, 500)) if which == "line" else (cosine_path, (550, 500))
+    result = run_baseline(name, path, limits, robot.model, grid)
+    assert np.all(result.model_peak_ratio <= 1.0 + 1e-9)
+    assert np.all(model_peaks(result.trajectory, robot.model, limits["torque"], period=2e-4) <= 1.0 + 1e-6)
+    check_before_execution(result.trajectory.sample(2e-4), robot, limits)      # kinematic limits too
+    assert result.model_peak_ratio.max() > 0.98              # and they use the torque they were given
+
+
+def test_toppra_and_dp_agree_within_1_percent_on_the_same_model_and_grid(robot, line_path, limits):
+    """On the line's 350 columns with 2000 ṡ rows; at the paper's 500 rows dp's ṡ resolution
+    costs it 1.7% (0.6450 s against toppra's 0.6343 s)."""
+    dp = run_baseline("dp-torque", line_path, limits, robot.model, (350, 2000))
+    tp = run_baseline("toppra", line_path, limits, robot.model, (350, 2000))
+    assert abs(dp.trajectory.duration / tp.trajectory.duration - 1) < 0.01
+
+
+def test_holding_still_over_a_torque_limit_is_a_one_line_error(robot, line_path, limits):
+    weak = dict(limits, torque=np.array([104, 5.0, 35, 8, 6.5, 6.5]))
+    with pytest.raises(ConfigError, match=r"joint2 needs .* N·m to hold the path still .* over its torque limit 5"):
+        run_baseline("dp-torque", line_path, weak, robot.model, (50, 50))
+
+
+def test_plan_reports_baselines_run_on_the_plant(tmp_path):
+    """The paper's finding on MuJoCo with the default mismatch: toppra on the nominal model
+    exceeds the measured limits; topto's final trajectory does not."""
+    from typer.testing import CliRunner
+
+    from topto.cli import app
+
+    result = CliRunner().invoke(app, ["plan", "--plant", "mujoco", "--path", "line", "--learner", "dp",
+                                      "--baseline", "toppra,dp-torque", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert set(summary["baselines"]) == {"toppra", "dp-torque"}
+    toppra = summary["baselines"]["toppra"]
+    assert toppra["executed"] and toppra["violations"] > 0 and max(toppra["max_torque_ratio"]) > 1.0
+    assert max(toppra["model_peak_ratio"]) <= 1.0 and toppra["plan_s"] > 0
+    assert summary["final"]["status"] == "violation-free"
+    assert "model-based baselines" in result.stdout
+
+
+def test_an_unknown_baseline_is_refused_before_any_work(tmp_path):
+    from typer.testing import CliRunner
+
+    from topto.cli import app
+
+    result = CliRunner().invoke(app, ["plan", "--baseline", "ni-like,toppra", "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "unknown baseline ni-like (known: toppra, dp-torque)" in result.stderr
