@@ -70,10 +70,11 @@ def test_plan_reports_baselines_run_on_the_plant(tmp_path):
     from topto.cli import app
 
     result = CliRunner().invoke(app, ["plan", "--plant", "mujoco", "--path", "line", "--learner", "dp",
-                                      "--baseline", "toppra,dp-torque", "--out", str(tmp_path)])
+                                      "--baseline", "toppra,dp-torque,oracle", "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert set(summary["baselines"]) == {"toppra", "dp-torque"}
+    assert set(summary["baselines"]) == {"toppra", "dp-torque", "oracle"}
+    assert 1.0 <= summary["final"]["T_over_oracle"] <= 1.03 and "T / T_oracle" in result.stdout
     toppra = summary["baselines"]["toppra"]
     assert toppra["executed"] and toppra["violations"] > 0 and max(toppra["max_torque_ratio"]) > 1.0
     assert max(toppra["model_peak_ratio"]) <= 1.0 and toppra["plan_s"] > 0
@@ -87,4 +88,45 @@ def test_an_unknown_baseline_is_refused_before_any_work(tmp_path):
     from topto.cli import app
 
     result = CliRunner().invoke(app, ["plan", "--baseline", "ni-like,toppra", "--out", str(tmp_path)])
-    assert result.exit_code == 2 and "unknown baseline ni-like (known: toppra, dp-torque)" in result.stderr
+    assert result.exit_code == 2 and "unknown baseline ni-like (known: toppra, dp-torque, oracle)" in result.stderr
+
+
+def test_the_oracle_keeps_the_true_limits_with_viscous_friction(robot, line_path, limits):
+    """The plant's own dynamics with 5% viscous and 5% Coulomb friction (the `friction`
+    profile): the oracle's trajectory keeps |τ_true + bias| ≤ τ_max at every 0.1 ms sample —
+    the viscous term, not linear in ṡ², is bounded conservatively and tightly."""
+    from topto.plants.pinocchio_plant import PinocchioPlant
+    from topto.robot import inverse_dynamics
+
+    with PinocchioPlant(robot, mismatch="friction", torque_limit=limits["torque"]) as plant:
+        dynamics = plant.true_dynamics()
+    result = run_baseline("oracle", line_path, limits, robot.model, (350, 500), dynamics=dynamics)
+    ref = result.trajectory.sample(1e-4)
+    tau = inverse_dynamics(dynamics["model"], dynamics["model"].createData(), ref.q, ref.qd, ref.qdd)
+    tau = tau + dynamics["coulomb"] * np.sign(ref.qd) + dynamics["viscous"] * ref.qd + dynamics["bias"]
+    ratio = np.max(np.abs(tau), axis=0) / limits["torque"]
+    assert np.all(ratio <= 1.0 + 1e-6) and ratio.max() > 0.99, ratio
+    # Slower than without friction, as it must be.
+    frictionless = run_baseline("dp-torque", line_path, limits, dynamics["model"], (350, 500))
+    assert result.trajectory.duration > frictionless.trajectory.duration
+
+
+def test_the_oracle_is_never_slower_than_the_learned_trajectory(tmp_path):
+    """On the Pinocchio plant (exact tracking) with joint 2 limited to 101 N·m, the learnt final
+    trajectory is measured within the limits; the oracle, planned on the same grid with the
+    plant's own dynamics, is at most one grid step slower (here: faster)."""
+    from topto.pipeline import PlanConfig, plan
+
+    result = plan(PlanConfig(path="line", plant="pinocchio", learner="dp", torque=[104, 101, 35, 8, 6.5, 6.5],
+                             baselines=["oracle"], out=str(tmp_path), max_interactions=50))
+    final, oracle = result.summary["final"], result.summary["baselines"]["oracle"]
+    assert final["status"] == "violation-free" and oracle["model"] == "the plant's own"
+    step = result.problem.grid.sd[1] / result.problem.grid.sd[-1]      # one ṡ row, relative
+    assert oracle["T"] <= final["T"] * (1 + step)
+    assert final["T_over_oracle"] == pytest.approx(final["T"] / oracle["T"])
+    assert 1.0 <= final["T_over_oracle"] <= 1.03
+
+
+def test_a_real_plant_has_no_oracle(robot, line_path, limits):
+    with pytest.raises(ConfigError, match="the oracle needs the plant's own dynamics"):
+        run_baseline("oracle", line_path, limits, robot.model, (50, 50), dynamics=None)

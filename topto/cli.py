@@ -92,7 +92,7 @@ def plan(
     config_file: Optional[str] = typer.Option(None, "--config", help="TOML file of these options (the command line wins)."),
     out_dir: Optional[str] = typer.Option(None, "--out", help="Run directory (default: runs/plan-<time>)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
-    baseline: Optional[str] = typer.Option(None, "--baseline", help="Model-based planners to compare, run on the plant after the loop: toppra, dp-torque (comma-separated)."),
+    baseline: Optional[str] = typer.Option(None, "--baseline", help="Model-based planners to compare, run on the plant after the loop: toppra, dp-torque, oracle (comma-separated)."),
     resume: Optional[str] = typer.Option(None, "--resume", help="Run directory of an earlier plan to continue, with its own configuration (e.g. once a replay plant's measurement is there)."),
 ):
     """Learn the kinematic time-optimal trajectory (step 1), then run it on the plant,
@@ -198,6 +198,8 @@ def print_summary(summary: dict, run_dir: str) -> None:
         if final["relearns"]:
             head.add_row("relearning, mean per run", f"{final['relearn_s'] / final['relearns'] * 1e3:.1f} ms")
         head.add_row("plant time, all runs", f"{final['plant_s']:.2f} s")
+        if "T_over_oracle" in final:
+            head.add_row("final: T / T_oracle", f"{final['T_over_oracle']:.4f}")
     out.print(head)
     joints = Table(title="peaks per joint (fraction of the limit)")
     for col in ("joint", "|q̇|/v", "|q̈|/a", "|τ|/τmax step 1", "|τ|/τmax final"):

@@ -514,8 +514,11 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         if config.baselines:
             summary["baselines"] = {}
             for name in config.baselines:
-                say(f"baseline {name} on the nominal model")
+                say(f"baseline {name}")
                 summary["baselines"][name] = _baseline(name, path, limits, robot, problem.grid.shape, plant)
+                oracle = summary["baselines"][name]
+                if name == "oracle" and "T" in oracle and "T" in summary.get("final", {}):
+                    summary["final"]["T_over_oracle"] = summary["final"]["T"] / oracle["T"]
                 write_json(os.path.join(out, "summary.json"), summary)
     first = interactions[0]
     return PlanResult(config, summary, out, robot, path, loop.problem, learned, trajectory, sample,
@@ -713,11 +716,13 @@ def _baseline(name: str, path, limits, robot, grid, plant) -> dict:
     and report what the plant measured."""
     from .baselines import run_baseline
 
+    dynamics = getattr(plant, "true_dynamics", lambda: None)() if name == "oracle" else None
     try:
-        result = run_baseline(name, path, limits, robot.model, tuple(grid))
+        result = run_baseline(name, path, limits, robot.model, tuple(grid), dynamics=dynamics)
     except ToptoError as exc:
         return {"error": first_line(exc)}
-    record = {"T": result.trajectory.duration, "plan_s": result.plan_s, "model": "nominal",
+    record = {"T": result.trajectory.duration, "plan_s": result.plan_s,
+              "model": "the plant's own" if name == "oracle" else "nominal",
               "model_peak_ratio": result.model_peak_ratio.tolist(), "limit_shrink": result.shrink}
     gate = result.trajectory.sample(min(plant.control_period, 1e-3))
     try:

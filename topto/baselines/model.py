@@ -8,7 +8,10 @@ Along a path, ``τ = M(q) q̈ + C(q, q̇) q̇ + g(q)`` with ``q̇ = q′ṡ`` an
 (ṡ > 0 along the path). Each joint's torque limit is then one more row
 ``−τ_max − c ≤ a s̈ + b ṡ² ≤ τ_max − c`` of the same kind as the kinematic rows, so the
 grid, the action table (checked inside every segment) and dp work unchanged.
-Viscous friction (``B q′ ṡ``, not linear in ṡ²) is not modelled here.
+Viscous friction ``B q′ ṡ`` is not linear in ṡ²: it is bounded by lines in ṡ² that
+hold for every ṡ² in [0, X] — the tangent of the concave side at a reference ṡ₀², the chord
+of the convex side — so the rows stay conservative, and tight at ṡ₀ (the oracle iterates
+ṡ₀ on its own solution). A torque sensor's bias shifts the limits it is judged against.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from ..robot import inverse_dynamics
 __all__ = ["TorqueConstraints", "BaselineResult", "run_baseline", "BASELINES"]
 
 #: The model-based planners.
-BASELINES = ("toppra", "dp-torque")
+BASELINES = ("toppra", "dp-torque", "oracle")
 
 
 class TorqueConstraints(KinematicConstraints):
@@ -41,11 +44,19 @@ class TorqueConstraints(KinematicConstraints):
 
     name = "torque"
 
-    def __init__(self, path, velocity, acceleration, *, model, torque, coulomb=None):
+    def __init__(self, path, velocity, acceleration, *, model, torque, coulomb=None, viscous=None,
+                 bias=None, sd_ref=None, sd_top=None):
         super().__init__(path, velocity, acceleration)
         self.model, self.data = model, model.createData()
         self.torque = validate_limits(torque, path.dof, "torque", "N·m")
-        self.coulomb = np.zeros(path.dof) if coulomb is None else np.asarray(coulomb, dtype=float)
+        zero = np.zeros(path.dof)
+        self.coulomb = zero if coulomb is None else np.asarray(coulomb, dtype=float)
+        self.viscous = zero if viscous is None else np.asarray(viscous, dtype=float)
+        self.bias = zero if bias is None else np.asarray(bias, dtype=float)
+        # Viscous bounds: ṡ₀(s) where the tangent touches (a callable), X = sd_top² the top of ṡ².
+        self.sd_ref, self.sd_top = sd_ref, sd_top
+        if np.any(self.viscous) and (sd_ref is None or sd_top is None):
+            raise ValueError("viscous friction needs sd_ref and sd_top")
 
     def torque_terms(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(a, b, c)`` at ``s``, each ``(K, dof)``: τ = a s̈ + b ṡ² + c [N·m]."""
@@ -58,15 +69,33 @@ class TorqueConstraints(KinematicConstraints):
 
     def rows(self, s) -> LinearRows:
         kinematic = super().rows(s)
+        s = np.atleast_1d(np.asarray(s, dtype=float))
         a, b, c = self.torque_terms(s)
         limit = self.torque * (1.0 - LIMIT_MARGIN)
+        c = c + self.bias                       # what the sensor reads is judged, bias included
         if np.any(np.abs(c) > limit):
             k, j = np.unravel_index(np.argmax(np.abs(c) / limit), c.shape)
             raise ConfigError(f"joint {self.path.joint_names[j]} needs {c[k, j]:.4g} N·m to hold the path still at "
-                              f"s = {np.atleast_1d(s)[k]:.4g}, over its torque limit {self.torque[j]:g} N·m")
-        return LinearRows(a=np.hstack([kinematic.a, a]), b=np.hstack([kinematic.b, b]),
-                          lower=np.hstack([kinematic.lower, -limit - c]),
-                          upper=np.hstack([kinematic.upper, limit - c]))
+                              f"s = {s[k]:.4g}, over its torque limit {self.torque[j]:g} N·m")
+        b_up = b_lo = b
+        c_up = c_lo = c
+        if np.any(self.viscous):
+            v = self.viscous * self.path.dq(s)                       # τ_visc = v ṡ
+            x0 = np.maximum(np.asarray(self.sd_ref(s), dtype=float) ** 2, 1e-6)[:, None]
+            top = float(self.sd_top) ** 2
+            # Upper row needs an upper bound of v√x, the lower row a lower bound.
+            tangent_slope, tangent_const = v / (2 * np.sqrt(x0)), v * np.sqrt(x0) / 2
+            chord_slope = v / np.sqrt(top)
+            b_up = b + np.where(v > 0, tangent_slope, chord_slope)
+            c_up = c + np.where(v > 0, tangent_const, 0.0)
+            b_lo = b + np.where(v < 0, tangent_slope, chord_slope)
+            c_lo = c + np.where(v < 0, tangent_const, 0.0)
+            if np.any(limit - c_up < 0) or np.any(-limit - c_lo > 0):
+                raise ConfigError("the friction bounds leave no torque to move the path")
+        # lower ≤ a s̈ + b ṡ² holds for both bounds: two rows per joint when they differ.
+        return LinearRows(a=np.hstack([kinematic.a, a, a]), b=np.hstack([kinematic.b, b_up, b_lo]),
+                          lower=np.hstack([kinematic.lower, np.full_like(a, -np.inf), -limit - c_lo]),
+                          upper=np.hstack([kinematic.upper, limit - c_up, np.full_like(a, np.inf)]))
 
 
 @dataclass
@@ -103,10 +132,19 @@ def model_peaks(trajectory, model, torque, coulomb=None, period: float = CHECK_P
     return np.max(np.abs(tau), axis=0) / np.asarray(torque, dtype=float)
 
 
-def run_baseline(name: str, path, limits: dict, model, grid: tuple[int, int], *, coulomb=None) -> BaselineResult:
-    """Plan ``path`` with baseline ``name`` under ``limits`` and the dynamic ``model``."""
+def run_baseline(name: str, path, limits: dict, model, grid: tuple[int, int], *, coulomb=None,
+                 dynamics: dict | None = None) -> BaselineResult:
+    """Plan ``path`` with baseline ``name`` under ``limits`` and the dynamic ``model``.
+
+    ``oracle`` needs ``dynamics``: the plant's own (``SimulatedPlant.true_dynamics()``).
+    """
     if name == "dp-torque":
         return _dp_torque(path, limits, model, grid, coulomb)
+    if name == "oracle":
+        if dynamics is None:
+            raise ConfigError("the oracle needs the plant's own dynamics, which this plant does not give "
+                              "(a real robot)")
+        return _oracle(path, limits, dynamics, grid)
     if name == "toppra":
         return _toppra(path, limits, model, grid[0], coulomb)
     raise ConfigError(f"unknown baseline '{name}' (known: {', '.join(BASELINES)})")
@@ -123,6 +161,35 @@ def _dp_torque(path, limits, model, grid, coulomb) -> BaselineResult:
     trajectory = DPLearner().learn(problem).trajectory(problem, path)
     elapsed = time.perf_counter() - t0
     return BaselineResult("dp-torque", trajectory, elapsed, model_peaks(trajectory, model, limits["torque"], coulomb))
+
+
+def _oracle(path, limits, dynamics, grid, iterations: int = 3) -> BaselineResult:
+    """dp with the plant's true dynamics: its perturbed model, Coulomb and viscous friction and
+    sensor bias; the viscous bound is re-centred on the previous solution's ṡ each iteration."""
+    from ..learners.dp import DPLearner
+    from ..problem import build_problem
+
+    t0 = time.perf_counter()
+    kinematic = KinematicConstraints(path, limits["velocity"], limits["acceleration"])
+    top = float(np.nanmax(np.where(np.isfinite(kinematic.mvc(np.linspace(0, 1, grid[0]))),
+                                   kinematic.mvc(np.linspace(0, 1, grid[0])), np.nan)))
+    reference = DPLearner().learn(build_problem(kinematic, *grid))
+    columns = np.linspace(0.0, 1.0, grid[0])
+    sd = build_problem(kinematic, *grid).grid.sd[reference.path]
+    trajectory = None
+    for _ in range(iterations):
+        ref = sd.copy()
+        constraints = TorqueConstraints(path, limits["velocity"], limits["acceleration"], model=dynamics["model"],
+                                        torque=limits["torque"], coulomb=dynamics["coulomb"],
+                                        viscous=dynamics["viscous"], bias=dynamics["bias"],
+                                        sd_ref=lambda s, ref=ref: np.interp(s, columns, ref), sd_top=top)
+        problem = build_problem(constraints, *grid)
+        solution = DPLearner().learn(problem)
+        trajectory = solution.trajectory(problem, path)
+        sd = problem.grid.sd[solution.path]
+    elapsed = time.perf_counter() - t0
+    peaks = model_peaks(trajectory, dynamics["model"], limits["torque"], dynamics["coulomb"])
+    return BaselineResult("oracle", trajectory, elapsed, peaks)
 
 
 class _ToppraPath:

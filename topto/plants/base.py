@@ -88,6 +88,15 @@ class SimulatedPlant(Plant):
     def close(self) -> None:
         self._closed = True
 
+    def true_dynamics(self) -> dict:
+        """What the plant really is, for the oracle: ``model`` (the perturbed Pinocchio model,
+        rotor inertia included), ``coulomb`` [N·m], ``viscous`` [N·m·s/rad], ``bias`` [N·m]."""
+        from .pinocchio_plant import perturbed_model
+
+        p = self.perturbation
+        return {"model": perturbed_model(self.robot, p), "coulomb": np.asarray(p.coulomb, float),
+                "viscous": np.asarray(p.damping, float), "bias": np.asarray(p.bias, float)}
+
 
 def realise_mismatch(mismatch, robot, torque_limit=None, velocity_limit=None) -> Perturbation:
     """A profile (name, file, object or None) realised for ``robot``.

@@ -499,6 +499,10 @@ class CanServoPlant(Plant):
         return Measurement(t=np.array(t), q=np.array(q), tau=np.array(tau), info=info)
 
     # Plant --------------------------------------------------------------------------------
+    def true_dynamics(self) -> dict | None:
+        """The simulated arm's own dynamics (for the oracle); None for real drives."""
+        return self._sim.plant.true_dynamics() if self._sim is not None else None
+
     @property
     def max_sample_gap(self) -> float:
         return 1.5 * self.control_period
