@@ -36,7 +36,7 @@ def test_torque_rows_are_the_inverse_dynamics(robot, cosine_path, limits):
     assert np.allclose(a * sdd[:, None] + b * (sd ** 2)[:, None] + c, expected, atol=1e-9)
 
 
-@pytest.mark.parametrize("name", ["toppra", "dp-torque"])
+@pytest.mark.parametrize("name", ["ni", "toppra", "dp-torque"])
 @pytest.mark.parametrize("which", ["line", "cosine"])
 def test_baselines_keep_every_limit_of_the_model_they_were_given(robot, line_path, cosine_path, limits,
                                                                   name, which):
@@ -70,10 +70,12 @@ def test_plan_reports_baselines_run_on_the_plant(tmp_path):
     from topto.cli import app
 
     result = CliRunner().invoke(app, ["plan", "--plant", "mujoco", "--path", "line", "--learner", "dp",
-                                      "--baseline", "toppra,dp-torque,oracle", "--out", str(tmp_path)])
+                                      "--baseline", "ni,toppra,dp-torque,oracle", "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert set(summary["baselines"]) == {"toppra", "dp-torque", "oracle"}
+    assert set(summary["baselines"]) == {"ni", "toppra", "dp-torque", "oracle"}
+    ni = summary["baselines"]["ni"]
+    assert ni["executed"] and ni["violations"] > 0 and max(ni["max_torque_ratio"]) > 1.0
     assert 1.0 <= summary["final"]["T_over_oracle"] <= 1.03 and "T / T_oracle" in result.stdout
     toppra = summary["baselines"]["toppra"]
     assert toppra["executed"] and toppra["violations"] > 0 and max(toppra["max_torque_ratio"]) > 1.0
@@ -88,7 +90,7 @@ def test_an_unknown_baseline_is_refused_before_any_work(tmp_path):
     from topto.cli import app
 
     result = CliRunner().invoke(app, ["plan", "--baseline", "ni-like,toppra", "--out", str(tmp_path)])
-    assert result.exit_code == 2 and "unknown baseline ni-like (known: toppra, dp-torque, oracle)" in result.stderr
+    assert result.exit_code == 2 and "unknown baseline ni-like (known: ni, toppra, dp-torque, oracle)" in result.stderr
 
 
 def test_the_oracle_keeps_the_true_limits_with_viscous_friction(robot, line_path, limits):

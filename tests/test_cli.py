@@ -16,9 +16,10 @@ runner = CliRunner()
 
 
 def _plan(*args):
-    """``topto plan`` for step-1 tests: one run on the plant unless the test asks for more."""
+    """``topto plan`` for step-1 tests: one run on the plant unless the test asks for more,
+    no figures (tests/test_figures.py draws them)."""
     extra = [] if "--max-interactions" in args else ["--max-interactions", "1"]
-    return runner.invoke(app, ["plan", *args, *extra])
+    return runner.invoke(app, ["plan", *args, *extra, "--no-figures"])
 
 
 @pytest.fixture(scope="module")

@@ -92,7 +92,8 @@ def plan(
     config_file: Optional[str] = typer.Option(None, "--config", help="TOML file of these options (the command line wins)."),
     out_dir: Optional[str] = typer.Option(None, "--out", help="Run directory (default: runs/plan-<time>)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
-    baseline: Optional[str] = typer.Option(None, "--baseline", help="Model-based planners to compare, run on the plant after the loop: toppra, dp-torque, oracle (comma-separated)."),
+    figures: bool = typer.Option(True, "--figures/--no-figures", help="Draw the run's figures (PNG) into its directory."),
+    baseline: Optional[str] = typer.Option(None, "--baseline", help="Model-based planners to compare, run on the plant after the loop: ni, toppra, dp-torque, oracle (comma-separated)."),
     resume: Optional[str] = typer.Option(None, "--resume", help="Run directory of an earlier plan to continue, with its own configuration (e.g. once a replay plant's measurement is there)."),
 ):
     """Learn the kinematic time-optimal trajectory (step 1), then run it on the plant,
@@ -150,6 +151,11 @@ def plan(
             log.print(interaction_line(record, config.max_interactions), markup=False)
 
         result = run_plan(config, progress=progress, stage=stage, on_interaction=interaction)
+        if figures:
+            from .figures import draw_figures
+
+            bar.update(task, description="drawing the figures", completed=0, total=None)
+            draw_figures(result.run_dir)
     if as_json:
         out.print(json.dumps(result.summary, indent=2), markup=False)
     else:
@@ -233,6 +239,16 @@ def print_summary(summary: dict, run_dir: str) -> None:
         out.print(f"the loop reached --max-interactions ({final['interactions']}) with "
                   f"{final['violations']} samples still over a limit")
     out.print(f"run directory: {run_dir}", markup=False)
+
+
+@app.command()
+@reports_errors
+def report(run_dir: str = typer.Argument(..., help="A run directory of topto plan.")):
+    """Draw the figures of a run directory again (phase plane, torques, convergence, interactions)."""
+    from .figures import draw_figures
+
+    for file in draw_figures(run_dir):
+        out.print(file, markup=False)
 
 
 @app.command()

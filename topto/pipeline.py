@@ -496,7 +496,7 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         "interactions": [],
         "final": None,
     }
-    _write_step1(out, summary, problem, path, sample, robot)
+    _write_step1(out, summary, problem, path, sample, robot, constraints, learned)
 
     say(f"opening plant {config.plant}")
     plant_kwargs = dict(config.plant_options)
@@ -515,7 +515,7 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
             summary["baselines"] = {}
             for name in config.baselines:
                 say(f"baseline {name}")
-                summary["baselines"][name] = _baseline(name, path, limits, robot, problem.grid.shape, plant)
+                summary["baselines"][name] = _baseline(name, path, limits, robot, problem.grid.shape, plant, out)
                 oracle = summary["baselines"][name]
                 if name == "oracle" and "T" in oracle and "T" in summary.get("final", {}):
                     summary["final"]["T_over_oracle"] = summary["final"]["T"] / oracle["T"]
@@ -711,7 +711,7 @@ class _Loop:
         write_json(os.path.join(self.out, "summary.json"), self.summary)
 
 
-def _baseline(name: str, path, limits, robot, grid, plant) -> dict:
+def _baseline(name: str, path, limits, robot, grid, plant, out: str) -> dict:
     """Plan ``name`` on the nominal model, run it on the plant (through the safety gate),
     and report what the plant measured."""
     from .baselines import run_baseline
@@ -735,6 +735,11 @@ def _baseline(name: str, path, limits, robot, grid, plant) -> dict:
     violations = find_violations(result.trajectory, measurement, limits["torque"])
     record.update(executed=True, violations=violations.count,
                   max_torque_ratio=violations.peak_ratio.tolist(), samples=int(measurement.t.size))
+    folder = os.path.join(out, "baselines", name)
+    write_csv(os.path.join(folder, "trajectory.csv"), trajectory_columns(result.trajectory.sample(1e-3)),
+              robot.joint_names)
+    write_csv(os.path.join(folder, "measurement.csv"),
+              [("t", measurement.t), ("q", measurement.q), ("tau", measurement.tau)], robot.joint_names)
     return record
 
 
@@ -746,13 +751,19 @@ def _measurement_problem(measurement, trajectory, dof: int, plant) -> str | None
                                         getattr(plant, "max_sample_gap", None))
 
 
-def _write_step1(out, summary, problem, path, sample, robot):
+def _write_step1(out, summary, problem, path, sample, robot, constraints, learned):
     from .rundir import atomic_write
 
     joint_names = robot.joint_names
     q, dq, ddq = path.derivatives(problem.grid.s)
     write_csv(os.path.join(out, "path.csv"),
               [("s", problem.grid.s), ("q", q), ("dq", dq), ("ddq", ddq)], joint_names)
+    # For the figures: the maximum-velocity curve and step 1's successful episodes.
+    write_csv(os.path.join(out, "mvc.csv"), [("s", problem.grid.s), ("sd", constraints.mvc(problem.grid.s))],
+              joint_names)
+    history = np.asarray(learned.history, dtype=float).reshape(-1, 2)
+    write_csv(os.path.join(out, "learning_history.csv"), [("episode", history[:, 0]), ("T", history[:, 1])],
+              joint_names)
     write_csv(os.path.join(out, "trajectory.csv"), trajectory_columns(sample), joint_names)
     atomic_write(os.path.join(out, "robot.urdf"), robot.urdf_xml)
     write_json(os.path.join(out, "summary.json"), summary)

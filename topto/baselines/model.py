@@ -28,7 +28,9 @@ from ..robot import inverse_dynamics
 __all__ = ["TorqueConstraints", "BaselineResult", "run_baseline", "BASELINES"]
 
 #: The model-based planners.
-BASELINES = ("toppra", "dp-torque", "oracle")
+BASELINES = ("ni", "toppra", "dp-torque", "oracle")
+#: Points of the numerical integration along s.
+NI_POINTS = 2000
 
 
 class TorqueConstraints(KinematicConstraints):
@@ -140,6 +142,8 @@ def run_baseline(name: str, path, limits: dict, model, grid: tuple[int, int], *,
     """
     if name == "dp-torque":
         return _dp_torque(path, limits, model, grid, coulomb)
+    if name == "ni":
+        return _ni(path, limits, model, coulomb)
     if name == "oracle":
         if dynamics is None:
             raise ConfigError("the oracle needs the plant's own dynamics, which this plant does not give "
@@ -190,6 +194,74 @@ def _oracle(path, limits, dynamics, grid, iterations: int = 3) -> BaselineResult
     elapsed = time.perf_counter() - t0
     peaks = model_peaks(trajectory, dynamics["model"], limits["torque"], dynamics["coulomb"])
     return BaselineResult("oracle", trajectory, elapsed, peaks)
+
+
+def _bounds(rows, k: int, x: float) -> tuple[float, float]:
+    """s̈ bounds of the state (s_k, ṡ² = x) from the rows at s_k (−inf/inf free; lo > hi: infeasible)."""
+    a, bx = rows.a[k], rows.b[k] * x
+    lo, hi = -np.inf, np.inf
+    moving = a != 0.0
+    r1 = (rows.lower[k][moving] - bx[moving]) / a[moving]
+    r2 = (rows.upper[k][moving] - bx[moving]) / a[moving]
+    if r1.size:
+        lo, hi = float(np.max(np.minimum(r1, r2))), float(np.min(np.maximum(r1, r2)))
+    still = ~moving
+    if np.any((bx[still] < rows.lower[k][still]) | (bx[still] > rows.upper[k][still])):
+        return np.inf, -np.inf
+    return lo, hi
+
+
+def _ni(path, limits, model, coulomb, points: int = NI_POINTS) -> BaselineResult:
+    """The numerical-integration method (NI-like): bang-bang integration in the phase plane.
+
+    On ``points`` values of s, in x = ṡ²: a backward pass integrates the largest deceleration
+    from (1, 0), capped by the maximum-velocity curve — the highest x from which the end is
+    still reachable; a forward pass integrates the largest acceleration from (0, 0), capped
+    by the backward curve. The switch between them is where the forward curve meets the
+    backward one. The result is joined by constant s̈ (dx/ds = 2 s̈ per step), checked every
+    0.1 ms against the model, and integrated again with shrunk limits while it overshoots.
+    """
+    from ..trajectory import Trajectory
+
+    t0 = time.perf_counter()
+    s_pts = np.linspace(0.0, 1.0, points)
+    ds = s_pts[1] - s_pts[0]
+    shrink = 1.0 - LIMIT_MARGIN
+    for _ in range(8):
+        scaled = {k: np.asarray(limits[k], float) * shrink for k in ("velocity", "acceleration", "torque")}
+        constraints = TorqueConstraints(path, scaled["velocity"], scaled["acceleration"], model=model,
+                                        torque=scaled["torque"], coulomb=coulomb)
+        rows = constraints.rows(s_pts)
+        mvc = np.minimum(constraints.mvc(s_pts) ** 2, 1e12)
+        back = np.empty(points)
+        back[-1] = 0.0
+        for k in range(points - 1, 0, -1):
+            lo, hi = _bounds(rows, k, back[k])
+            decel = lo if np.isfinite(lo) and lo <= hi else 0.0
+            back[k - 1] = min(mvc[k - 1], max(back[k] - 2 * ds * decel, 0.0))
+        x = np.empty(points)
+        x[0] = 0.0
+        for k in range(points - 1):
+            lo, hi = _bounds(rows, k, x[k])
+            accel = hi if np.isfinite(hi) and lo <= hi else 0.0
+            x[k + 1] = min(back[k + 1], max(x[k] + 2 * ds * accel, 0.0))
+        if np.any(x[1:-1] <= 0.0):
+            raise LearningError(f"ni: the integration stops at s = {s_pts[int(np.argmax(x[1:-1] <= 0)) + 1]:.4g} "
+                                f"(the limits leave no acceleration there)")
+        sd = np.sqrt(x)
+        sd[-1] = 0.0
+        trajectory = Trajectory(path, s_pts, sd)
+        peaks = model_peaks(trajectory, model, limits["torque"], coulomb)
+        sample = trajectory.sample(CHECK_PERIOD)
+        kin = max(float(np.max(np.abs(sample.qd) / limits["velocity"])),
+                  float(np.max(np.abs(sample.qdd) / limits["acceleration"])))
+        worst = max(float(peaks.max()), kin)
+        if worst <= 1.0:
+            break
+        shrink /= worst * (1 + 1e-4)
+    else:
+        raise LearningError(f"ni: the trajectory still exceeds the limits by {worst - 1:.2%} after 8 integrations")
+    return BaselineResult("ni", trajectory, time.perf_counter() - t0, peaks, shrink)
 
 
 class _ToppraPath:
