@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import sys
 from typing import List, Optional
 
@@ -239,6 +240,48 @@ def print_summary(summary: dict, run_dir: str) -> None:
         out.print(f"the loop reached --max-interactions ({final['interactions']}) with "
                   f"{final['violations']} samples still over a limit")
     out.print(f"run directory: {run_dir}", markup=False)
+
+
+@app.command()
+@reports_errors
+def compare(
+    path: str = typer.Option("line", help="Path (registered name or waypoint file)."),
+    learners: str = typer.Option("topto-sarsa,sarsa", help="Learners to compare, comma-separated."),
+    seeds: int = typer.Option(3, help="Seeds 0…N−1 per learner."),
+    robot: str = typer.Option("topto6", help="Robot."),
+    grid: Optional[str] = typer.Option(None, help="Phase grid NxM (default: the path's)."),
+    episodes: Optional[int] = typer.Option(None, help="Episode cap per learner."),
+    out_dir: Optional[str] = typer.Option(None, "--out", help="Folder for compare.json and compare.png."),
+):
+    """Learners side by side on step 1 of one path over seeds (the paper's Fig. 7)."""
+    from .experiments import compare as run_compare
+    from .problem import parse_grid
+
+    names = [n.strip() for n in learners.split(",") if n.strip()]
+    result = run_compare(path, names, seeds, robot, parse_grid(grid) if grid else None, episodes, out_dir)
+    table = Table(title=f"{path}: step 1 over {seeds} seeds (grid optimum T = {result['T_dp']:.4f} s)")
+    for col in ("learner", "seed", "T [s]", "T / T_dp", "status", "episodes", "first success", "wall"):
+        table.add_column(col, justify="right")
+    for r in result["rows"]:
+        first = (f"ep. {r['first_success_episode']}, {r['first_success_s']:.2f} s"
+                 if r["first_success_episode"] else "–")
+        table.add_row(r["learner"], str(r["seed"]), f"{r['T']:.4f}", f"{r['T_over_dp']:.4f}", r["status"],
+                      str(r["episodes"]), first, f"{r['learn_s']:.2f} s")
+    out.print(table)
+    out.print(f"figure: {result['figure']}", markup=False)
+
+
+@app.command()
+@reports_errors
+def reproduce(
+    out_dir: str = typer.Option(os.path.join("runs", "reproduce"), "--out", help="Folder of the report and runs."),
+    seed: int = typer.Option(0, help="Seed of every random stream."),
+):
+    """The paper's two cases on the default MuJoCo plant, with NI-like: report.md and figures."""
+    from .experiments import reproduce as run_reproduce
+
+    target = run_reproduce(out_dir, seed, stage=lambda m: err.print(m, markup=False))
+    out.print(f"report: {target}", markup=False)
 
 
 @app.command()
