@@ -2,8 +2,8 @@
 
 ``topto plan`` draws them at the end of a run; ``topto report DIR`` draws them again.
 
-- ``phase_plane.png``: the maximum-velocity curve, the states marked in step 2, step 1's
-  and the final trajectory, and the baselines' (paper Figs. 5–6);
+- ``phase_plane.png``: the maximum-velocity curve and the infeasible states above it, the
+  states marked in step 2, step 1's and the final trajectory, and the baselines';
 - ``torques.png``: measured torque against time per joint, with the limits, for step 1,
   the final run and the NI-like / toppra baselines when run (paper Figs. 8–9);
 - ``convergence.png``: trajectory time of step 1's successful episodes against the episode
@@ -63,6 +63,9 @@ def draw_figures(run_dir: str) -> list[str]:
     mvc = _table(os.path.join(run_dir, "mvc.csv"))
     finite = np.isfinite(mvc["sd"])
     ax.plot(mvc["s"][finite], mvc["sd"][finite], color="0.3", lw=1, label="maximum-velocity curve (kinematic)")
+    top = np.nanmax(mvc["sd"][finite]) if finite.any() else 1.0
+    ax.fill_between(mvc["s"], np.where(finite, mvc["sd"], 1.1 * top), 1.1 * top, color="0.9",
+                    label="infeasible states (above the MVC)")
     marked = [_table(os.path.join(f, "marked.csv")) for f in folders]
     ms = np.concatenate([m["s"] for m in marked]) if marked else np.zeros(0)
     if ms.size:
@@ -80,7 +83,6 @@ def draw_figures(run_dir: str) -> list[str]:
         ax.plot(traj["s"], traj["sd"], lw=1, ls="--", label=f"{name}, T = {summary['baselines'][name]['T']:.4f} s")
     ax.set_xlabel("s [-]")
     ax.set_ylabel("ṡ [1/s]")
-    top = np.nanmax(mvc["sd"][finite]) if finite.any() else 1.0
     ax.set_ylim(0, 1.1 * top)
     ax.set_title(f"phase plane — {summary['robot']} / {summary['path']} / {summary['plant']}")
     ax.legend(fontsize=8, loc="upper right")
