@@ -132,3 +132,27 @@ def test_the_oracle_is_never_slower_than_the_learned_trajectory(tmp_path):
 def test_a_real_plant_has_no_oracle(robot, line_path, limits):
     with pytest.raises(ConfigError, match="the oracle needs the plant's own dynamics"):
         run_baseline("oracle", line_path, limits, robot.model, (50, 50), dynamics=None)
+
+
+def test_friction_and_bias_bounds_hold_at_every_state_they_allow(robot, cosine_path, limits):
+    """Every (s, ṡ², s̈) the rows allow keeps the true torque — viscous v·ṡ of either sign,
+    Coulomb and a sensor bias included — within the limits, for ṡ² anywhere in [0, X]."""
+    viscous = np.array([3.0, 3.0, 1.0, 0.3, 0.2, 0.2])
+    coulomb = np.array([2.0, 2.0, 0.7, 0.16, 0.13, 0.13])
+    bias = np.array([1.0, -1.5, 0.4, -0.05, 0.03, -0.03])
+    top = 3.0
+    rng = np.random.default_rng(1)
+    for ref in (lambda s: np.full_like(s, 1.5), lambda s: 0.5 + np.sin(6 * s) ** 2):
+        constraints = TorqueConstraints(cosine_path, limits["velocity"], limits["acceleration"],
+                                        model=robot.model, torque=limits["torque"], coulomb=coulomb,
+                                        viscous=viscous, bias=bias, sd_ref=ref, sd_top=top)
+        s = rng.uniform(0, 1, 3000)
+        sd = rng.uniform(0, top, 3000)          # many states on either side of the tangent point
+        lo, hi = constraints.accel_bounds(s, sd)
+        ok = lo <= hi
+        assert ok.sum() > 40          # states under the MVC
+        a, b, c = constraints.torque_terms(s[ok])          # c: gravity + Coulomb (no bias)
+        dq = cosine_path.dq(s[ok])
+        for sdd in (lo[ok], hi[ok]):
+            tau = a * sdd[:, None] + b * (sd[ok] ** 2)[:, None] + c + viscous * dq * sd[ok][:, None] + bias
+            assert np.all(np.abs(tau) <= limits["torque"] * (1 + 1e-9))

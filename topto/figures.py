@@ -25,10 +25,11 @@ __all__ = ["draw_figures", "FIGURES"]
 FIGURES = ("phase_plane.png", "torques.png", "convergence.png", "interactions.png")
 
 
-def _table(path: str) -> dict[str, np.ndarray]:
-    """A run-directory CSV as columns (empty columns for a file with only a header)."""
+def _table(path: str) -> dict[str, np.ndarray] | None:
+    """A run-directory CSV as columns (empty columns for a file with only a header; None if
+    the file is missing, as in a run directory of an older topto: that layer is left out)."""
     if not os.path.isfile(path):
-        raise ConfigError(f"{path} is missing: was the run directory written by an older topto?")
+        return None
     with open(path, encoding="utf-8") as f:
         header = f.readline().strip().split(",")
         body = f.read().strip()
@@ -61,12 +62,15 @@ def draw_figures(run_dir: str) -> list[str]:
     # Phase plane ---------------------------------------------------------------------
     fig, ax = plt.subplots(figsize=(8, 5))
     mvc = _table(os.path.join(run_dir, "mvc.csv"))
-    finite = np.isfinite(mvc["sd"])
-    ax.plot(mvc["s"][finite], mvc["sd"][finite], color="0.3", lw=1, label="maximum-velocity curve (kinematic)")
-    top = np.nanmax(mvc["sd"][finite]) if finite.any() else 1.0
-    ax.fill_between(mvc["s"], np.where(finite, mvc["sd"], 1.1 * top), 1.1 * top, color="0.9",
-                    label="infeasible states (above the MVC)")
-    marked = [_table(os.path.join(f, "marked.csv")) for f in folders]
+    top = None
+    if mvc is not None:
+        finite = np.isfinite(mvc["sd"])
+        ax.plot(mvc["s"][finite], mvc["sd"][finite], color="0.3", lw=1, label="maximum-velocity curve (kinematic)")
+        top = np.nanmax(mvc["sd"][finite]) if finite.any() else None
+        if top is not None:
+            ax.fill_between(mvc["s"], np.where(finite, mvc["sd"], 1.1 * top), 1.1 * top, color="0.9",
+                            label="infeasible states (above the MVC)")
+    marked = [m for m in (_table(os.path.join(f, "marked.csv")) for f in folders) if m is not None]
     ms = np.concatenate([m["s"] for m in marked]) if marked else np.zeros(0)
     if ms.size:
         ax.scatter(ms, np.concatenate([m["sd"] for m in marked]), s=8, color="tab:red", marker="x",
@@ -83,7 +87,8 @@ def draw_figures(run_dir: str) -> list[str]:
         ax.plot(traj["s"], traj["sd"], lw=1, ls="--", label=f"{name}, T = {summary['baselines'][name]['T']:.4f} s")
     ax.set_xlabel("s [-]")
     ax.set_ylabel("ṡ [1/s]")
-    ax.set_ylim(0, 1.1 * top)
+    if top is not None:
+        ax.set_ylim(0, 1.1 * top)
     ax.set_title(f"phase plane — {summary['robot']} / {summary['path']} / {summary['plant']}")
     ax.legend(fontsize=8, loc="upper right")
     written.append(_save(fig, run_dir, "phase_plane.png"))
@@ -114,7 +119,7 @@ def draw_figures(run_dir: str) -> list[str]:
     # Convergence (Fig. 7) --------------------------------------------------------------
     fig, ax = plt.subplots(figsize=(8, 4))
     history = _table(os.path.join(run_dir, "learning_history.csv"))
-    if history["episode"].size:
+    if history is not None and history["episode"].size:
         ax.plot(history["episode"], history["T"], ".", ms=2, label=f"{summary['learner']}: successful episodes")
         ax.legend(fontsize=8)
     else:                                     # a solver (dp, greedy): no episodes to show

@@ -233,6 +233,10 @@ def _refuse_another_run(out: str, record: dict) -> None:
     except (OSError, ValueError, AttributeError):
         old = None
     new = json.loads(json.dumps(record["config"]))
+    if isinstance(old, dict):
+        # A key added to PlanConfig since that run was recorded takes its default there.
+        defaults = json.loads(json.dumps(dataclasses.asdict(PlanConfig())))
+        old = {**{k: defaults[k] for k in new if k not in old and k in defaults}, **old}
     if old == new:
         return
     has_runs = any(os.path.isdir(os.path.join(out, d)) and os.listdir(os.path.join(out, d))
@@ -515,9 +519,16 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
             summary["baselines"] = {}
             for name in config.baselines:
                 say(f"baseline {name}")
-                summary["baselines"][name] = _baseline(name, path, limits, robot, problem.grid.shape, plant, out)
+                try:
+                    summary["baselines"][name] = _baseline(name, path, limits, robot, problem.grid.shape,
+                                                           plant, out)
+                except MeasurementPending as exc:
+                    summary["baselines"][name] = {"pending": str(exc)}
+                    write_json(os.path.join(out, "summary.json"), summary)
+                    raise MeasurementPending(f"baseline {name}: {exc}; then continue with: "
+                                             f"topto plan --resume {out}") from None
                 oracle = summary["baselines"][name]
-                if name == "oracle" and "T" in oracle and "T" in summary.get("final", {}):
+                if name == "oracle" and "T" in oracle and summary["final"].get("status") == "violation-free":
                     summary["final"]["T_over_oracle"] = summary["final"]["T"] / oracle["T"]
                 write_json(os.path.join(out, "summary.json"), summary)
     first = interactions[0]
@@ -716,7 +727,10 @@ def _baseline(name: str, path, limits, robot, grid, plant, out: str) -> dict:
     and report what the plant measured."""
     from .baselines import run_baseline
 
-    dynamics = getattr(plant, "true_dynamics", lambda: None)() if name == "oracle" else None
+    try:
+        dynamics = getattr(plant, "true_dynamics", lambda: None)() if name == "oracle" else None
+    except AttributeError:                 # a plugin plant without a perturbation: no oracle
+        dynamics = None
     try:
         result = run_baseline(name, path, limits, robot.model, tuple(grid), dynamics=dynamics)
     except ToptoError as exc:
@@ -724,11 +738,17 @@ def _baseline(name: str, path, limits, robot, grid, plant, out: str) -> dict:
     record = {"T": result.trajectory.duration, "plan_s": result.plan_s,
               "model": "the plant's own" if name == "oracle" else "nominal",
               "model_peak_ratio": result.model_peak_ratio.tolist(), "limit_shrink": result.shrink}
-    gate = result.trajectory.sample(min(plant.control_period, 1e-3))
     try:
-        check_before_execution(gate, robot, limits)
+        period = min(plant.control_period, 1e-3)
+        _check_sample_count(result.trajectory, robot.dof, period)
+        check_before_execution(result.trajectory.sample(period), robot, limits)
         measurement = plant.execute(result.trajectory)
-    except ToptoError as exc:
+        problem = _measurement_problem(measurement, result.trajectory, robot.dof, plant)
+        if problem:
+            raise PlantError(problem)
+    except MeasurementPending:
+        raise                              # a hand-out plant: measured like a loop run, then --resume
+    except (ToptoError, ValueError, ArithmeticError, RuntimeError) as exc:
         record["executed"] = False
         record["error"] = first_line(exc)
         return record

@@ -125,12 +125,20 @@ class BaselineResult:
 CHECK_PERIOD = 1e-4
 
 
-def model_peaks(trajectory, model, torque, coulomb=None, period: float = CHECK_PERIOD) -> np.ndarray:
-    """Peak |τ| / τ_max per joint of ``model`` along ``trajectory`` sampled at ``period``."""
+def model_peaks(trajectory, model, torque, coulomb=None, period: float = CHECK_PERIOD, viscous=None,
+                bias=None) -> np.ndarray:
+    """Peak |τ| / τ_max per joint of ``model`` (with friction and a sensor bias, if given)
+    along ``trajectory`` sampled at ``period``."""
+    if trajectory.duration / period > 5e7:
+        raise LearningError(f"the plan lasts {trajectory.duration:.3g} s: it does not move")
     ref = trajectory.sample(period)
     tau = inverse_dynamics(model, model.createData(), ref.q, ref.qd, ref.qdd)
     if coulomb is not None:
         tau = tau + np.asarray(coulomb) * np.sign(ref.qd)
+    if viscous is not None:
+        tau = tau + np.asarray(viscous) * ref.qd
+    if bias is not None:
+        tau = tau + np.asarray(bias)
     return np.max(np.abs(tau), axis=0) / np.asarray(torque, dtype=float)
 
 
@@ -175,13 +183,13 @@ def _oracle(path, limits, dynamics, grid, iterations: int = 3) -> BaselineResult
 
     t0 = time.perf_counter()
     kinematic = KinematicConstraints(path, limits["velocity"], limits["acceleration"])
-    top = float(np.nanmax(np.where(np.isfinite(kinematic.mvc(np.linspace(0, 1, grid[0]))),
-                                   kinematic.mvc(np.linspace(0, 1, grid[0])), np.nan)))
-    reference = DPLearner().learn(build_problem(kinematic, *grid))
+    start = build_problem(kinematic, *grid)
+    top = float(start.grid.sd[-1])                  # the top of every ṡ axis built below (the MVC only shrinks)
+    reference = DPLearner().learn(start)
     columns = np.linspace(0.0, 1.0, grid[0])
-    sd = build_problem(kinematic, *grid).grid.sd[reference.path]
+    sd = start.grid.sd[reference.path]
     trajectory = None
-    for _ in range(iterations):
+    for _ in range(iterations if np.any(dynamics["viscous"]) else 1):
         ref = sd.copy()
         constraints = TorqueConstraints(path, limits["velocity"], limits["acceleration"], model=dynamics["model"],
                                         torque=limits["torque"], coulomb=dynamics["coulomb"],
@@ -192,7 +200,8 @@ def _oracle(path, limits, dynamics, grid, iterations: int = 3) -> BaselineResult
         trajectory = solution.trajectory(problem, path)
         sd = problem.grid.sd[solution.path]
     elapsed = time.perf_counter() - t0
-    peaks = model_peaks(trajectory, dynamics["model"], limits["torque"], dynamics["coulomb"])
+    peaks = model_peaks(trajectory, dynamics["model"], limits["torque"], dynamics["coulomb"],
+                        viscous=dynamics["viscous"], bias=dynamics["bias"])
     return BaselineResult("oracle", trajectory, elapsed, peaks)
 
 
@@ -312,9 +321,15 @@ def _toppra(path, limits, model, n: int, coulomb) -> BaselineResult:
     shrink = 1.0 - LIMIT_MARGIN
     for _ in range(8):
         vel, acc, tau = (np.asarray(limits[k], float) * shrink for k in ("velocity", "acceleration", "torque"))
+        # Interpolation: each segment's constraints hold at both its ends (collocation, toppra's
+        # default for torque, checks one end only and overshoots 1–2% between columns here).
+        scheme = toppra.constraint.DiscretizationType.Interpolation
         constraints = [toppra.constraint.JointVelocityConstraint(np.column_stack([-vel, vel])),
                        toppra.constraint.JointAccelerationConstraint(np.column_stack([-acc, acc])),
-                       toppra.constraint.JointTorqueConstraint(inverse, np.column_stack([-tau, tau]), friction)]
+                       toppra.constraint.JointTorqueConstraint(inverse, np.column_stack([-tau, tau]), friction,
+                                                                discretization_scheme=scheme)]
+        for constraint in constraints:
+            constraint.set_discretization_type(scheme)
         instance = toppra.algorithm.TOPPRA(constraints, geometric, gridpoints=columns)
         sd = np.asarray(instance.compute_parameterization(0.0, 0.0)[1], dtype=float)     # ṡ at the columns
         if sd.shape != columns.shape or not np.all(np.isfinite(sd)):
