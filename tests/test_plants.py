@@ -210,7 +210,8 @@ def test_iiwa_and_panda_agree_across_backends():
             with PinocchioPlant(arm, mismatch=profile) as pin:
                 b = pin.execute(traj)
             for sim, plant_class in SIMULATORS.items():
-                with plant_class(arm, mismatch=profile, tracking="ideal") as plant:
+                # The test move is violent (ṡ jumps at both ends): no torque ceiling here.
+                with plant_class(arm, mismatch=profile, tracking="ideal", torque_ceiling=None) as plant:
                     a = plant.execute(traj)
                 assert np.max(np.abs(a.tau - b.tau) / arm.effort) < 1e-6, (name, profile, sim)
 
@@ -277,3 +278,39 @@ def test_branched_prismatic_arm_agrees_across_backends(tmp_path):
     assert np.max(np.abs(runs["mujoco"].tau - runs["pybullet"].tau) / arm.effort) < 1e-6
     # Links heavier than the model make the servo sag: the prismatic joint goes below its limit.
     assert runs["pybullet"].q[:, list(arm.joint_names).index("ja2")].min() < -0.05 - 1e-3
+
+
+@pytest.mark.parametrize("sim", SIMULATORS)
+def test_the_torque_ceiling_cuts_a_run_off_and_keeps_its_samples(robot, trajectories, sim):
+    """A ceiling at the limit itself: the step-1 line (measured peak 1.003–1.01 on joint 2) is
+    cut off at its first sample over, which is the last one kept."""
+    from topto.errors import DriveFault
+
+    traj = trajectories["line"]
+    with SIMULATORS[sim](robot, mismatch="default", torque_limit=TORQUE, torque_ceiling=1.0) as plant:
+        with pytest.raises(DriveFault, match=r"joint2 torque .* passed the ceiling 103 N·m .* cut off") as info:
+            plant.execute(traj)
+    m = info.value.measurement
+    assert info.value.kind == "over-torque" and m.info["partial"] is True
+    assert 0 < m.t.size < traj.sample(1e-3).t.size
+    ratio = np.abs(m.tau) / TORQUE
+    assert np.all(ratio[:-1].max(axis=1) <= 1.0 + 0.02)        # before: under the ceiling (± the sensor)
+    with SIMULATORS[sim](robot, mismatch="default", torque_limit=TORQUE) as plant:     # default: 3×
+        assert plant.execute(traj).info["partial"] is False
+
+
+def test_a_cut_off_run_can_mark_and_go_on(tmp_path):
+    from topto.pipeline import PlanConfig, plan
+
+    result = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path), max_interactions=30,
+                             plant_options={"torque_ceiling": 1.0, "on_trip": "mark"}))
+    runs = result.summary["interactions"]
+    assert runs[0]["partial"] is True and result.summary["final"]["status"] == "violation-free"
+
+
+@pytest.mark.parametrize("value", [0.5, "high", True])
+def test_a_bad_torque_ceiling_is_a_one_line_error(robot, value):
+    from topto.errors import ToptoError
+
+    with pytest.raises(ToptoError, match="torque_ceiling must be a number in"):
+        MujocoPlant(robot, torque_ceiling=value)

@@ -38,12 +38,12 @@ class MujocoPlant(ServoPlant):
     def __init__(self, robot, *, control_period: float = 1e-3, seed: int = 0, mismatch="none",
                  torque_limit=None, velocity_limit=None, tracking: str = "closed-loop",
                  substeps: int = 4, bandwidth_hz: float = 25.0, damping_ratio: float = 1.0,
-                 settle_s: float = 0.2):
+                 settle_s: float = 0.2, torque_ceiling: float | None = 3.0, on_trip: str = "stop"):
         import mujoco
 
         self._mj = mujoco
         self._configure(robot, control_period, seed, mismatch, torque_limit, velocity_limit,
-                        tracking, substeps, bandwidth_hz, damping_ratio, settle_s)
+                        tracking, substeps, bandwidth_hz, damping_ratio, settle_s, torque_ceiling, on_trip)
         self._spec = self._build_spec()
         try:
             self.model = self._spec.compile()

@@ -101,13 +101,13 @@ class PybulletPlant(ServoPlant):
     def __init__(self, robot, *, control_period: float = 1e-3, seed: int = 0, mismatch="none",
                  torque_limit=None, velocity_limit=None, tracking: str = "closed-loop",
                  substeps: int = 4, bandwidth_hz: float = 25.0, damping_ratio: float = 1.0,
-                 settle_s: float = 0.2):
+                 settle_s: float = 0.2, torque_ceiling: float | None = 3.0, on_trip: str = "stop"):
         with c_output_silenced((1, 2)):     # PyBullet prints its build time and argv[0]
             import pybullet
             from pybullet_utils.bullet_client import BulletClient
 
         self._configure(robot, control_period, seed, mismatch, torque_limit, velocity_limit,
-                        tracking, substeps, bandwidth_hz, damping_ratio, settle_s)
+                        tracking, substeps, bandwidth_hz, damping_ratio, settle_s, torque_ceiling, on_trip)
         self._pb = pybullet
         self._model = perturbed_model(robot, self.perturbation)
         self._urdf = plant_urdf(robot, self._model)

@@ -24,7 +24,7 @@ import abc
 
 import numpy as np
 
-from ..errors import ConfigError, PlantError
+from ..errors import ConfigError, DriveFault, PlantError
 from ..measurement import Measurement
 from ..robot import inverse_dynamics
 from ..trajectory import Trajectory
@@ -60,10 +60,14 @@ class ServoPlant(SimulatedPlant):
         damping_ratio: Damping ratio of the servo [-].
         settle_s: Time the servo holds the start pose before the trajectory starts [s]
             (not measured).
+        torque_ceiling: The drives' hard torque ceiling, × the torque limit (3; null: none):
+            a run whose torque passes it is cut off there, its samples kept (DriveFault).
+        on_trip: ``stop`` ends the loop at a cut-off; ``mark`` marks the states reached and goes on.
     """
 
     def _configure(self, robot, control_period, seed, mismatch, torque_limit, velocity_limit,
-                   tracking, substeps, bandwidth_hz, damping_ratio, settle_s) -> None:
+                   tracking, substeps, bandwidth_hz, damping_ratio, settle_s, torque_ceiling=3.0,
+                   on_trip="stop") -> None:
         """Validate and store the common options (subclasses call this first)."""
         self.control_period, self.seed = check_period_and_seed(self.name, control_period, seed)
         if tracking not in TRACKING_MODES:
@@ -81,6 +85,16 @@ class ServoPlant(SimulatedPlant):
         self.bandwidth_hz, self.damping_ratio = float(bandwidth_hz), float(damping_ratio)
         self.settle_s = float(settle_s)
         self.perturbation = realise_mismatch(mismatch, robot, torque_limit, velocity_limit)
+        ok = isinstance(torque_ceiling, (int, float)) and not isinstance(torque_ceiling, bool)
+        if torque_ceiling is not None and (not ok or not 1.0 <= torque_ceiling <= 100.0):
+            raise ConfigError(f"{self.name} plant: torque_ceiling must be a number in [1, 100] (× the torque "
+                              f"limit) or null, got {torque_ceiling!r}")
+        if on_trip not in ("stop", "mark"):
+            raise ConfigError(f"{self.name} plant: on_trip must be stop or mark, got {on_trip!r}")
+        limit = robot.effort if torque_limit is None else np.asarray(torque_limit, dtype=float)
+        # The drives' hard torque ceiling [N·m]: a run whose torque passes it is cut off there.
+        self.ceiling = None if torque_ceiling is None else float(torque_ceiling) * np.asarray(limit, dtype=float)
+        self.torque_ceiling, self.on_trip = torque_ceiling, on_trip
 
     # What a simulator supplies ------------------------------------------------------
     @abc.abstractmethod
@@ -117,14 +131,32 @@ class ServoPlant(SimulatedPlant):
         ref, rng = self._begin(trajectory)
         if self.tracking == "ideal":
             tau, q = self._inverse(ref), ref.q
+            over = self._over_ceiling(tau)
+            if over is not None:
+                tau, q = tau[:over + 1], q[:over + 1]
         else:
             tau, q = self._closed_loop(trajectory, ref)
-        error = ref.q - q
-        return Measurement(
-            t=ref.t, q=q, tau=self.perturbation.sensor(tau, rng),
-            info={"plant": self.name, "mode": self.tracking,
+        k = tau.shape[0]
+        error = ref.q[:k] - q
+        measurement = Measurement(
+            t=ref.t[:k], q=q, tau=self.perturbation.sensor(tau, rng),
+            info={"plant": self.name, "mode": self.tracking, "partial": k < ref.t.size,
                   "tracking_error_max": np.max(np.abs(error), axis=0).tolist(),
                   "tracking_error_rms": np.sqrt(np.mean(error ** 2, axis=0)).tolist()})
+        if k < ref.t.size:                   # cut off at the torque ceiling
+            j = int(np.argmax(np.abs(tau[-1]) / self.ceiling))
+            raise DriveFault(f"{self.name} plant: {self.robot.joint_names[j]} torque {tau[-1, j]:.4g} N·m passed "
+                             f"the ceiling {self.ceiling[j]:.4g} N·m (torque_ceiling {self.torque_ceiling:g} × "
+                             f"the limit) at t = {ref.t[k - 1]:.4g} s: the run was cut off",
+                             node=None, kind="over-torque", measurement=measurement)
+        return measurement
+
+    def _over_ceiling(self, tau) -> int | None:
+        """First sample whose torque passes the ceiling, or None."""
+        if self.ceiling is None:
+            return None
+        over = np.any(np.abs(tau) > self.ceiling, axis=-1)
+        return int(np.argmax(over)) if np.any(over) else None
 
     def _closed_loop(self, trajectory, ref) -> tuple[np.ndarray, np.ndarray]:
         """Simulate the servo; return the torques and positions at the control instants."""
@@ -145,6 +177,8 @@ class ServoPlant(SimulatedPlant):
                 if not np.all(np.isfinite(command)) or not worst <= DIVERGED:
                     raise PlantError(f"{self.name} plant: the simulation diverged at t = {ref.t[k]:.4g} s "
                                      f"(tracking error {worst:.3g} rad)")
+                if self._over_ceiling(command) is not None:      # the drives cut the run off here
+                    return tau[:k + 1], measured_q[:k + 1]
         return tau, measured_q
 
     # Step by step (what a drive simulator runs) -------------------------------------
@@ -182,4 +216,5 @@ class ServoPlant(SimulatedPlant):
         return {"name": self.name, "control_period": self.control_period, "seed": self.seed,
                 "tracking": self.tracking, "substeps": self.substeps, "timestep": self.timestep,
                 "bandwidth_hz": self.bandwidth_hz, "damping_ratio": self.damping_ratio,
-                "settle_s": self.settle_s, "mismatch": self.perturbation.to_dict()}
+                "settle_s": self.settle_s, "torque_ceiling": self.torque_ceiling, "on_trip": self.on_trip,
+                "mismatch": self.perturbation.to_dict()}
