@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from topto import hookimpl
-from topto.errors import PlantError
+from topto.errors import ConfigError, PlantError
 from topto.marking import PaperMarking, find_violations
 from topto.measurement import Measurement
 from topto.pipeline import PlanConfig, plan
@@ -204,3 +204,30 @@ def test_a_bad_marking_plugin_is_answered_and_the_run_kept(tmp_path):
     assert summary["final"]["status"] == "marking-failed" and len(summary["interactions"]) == 1
     assert (tmp_path / "interactions" / "000" / "measurement.csv").exists()
 
+
+
+def test_verify_repeats_the_clean_trajectory_and_ends_only_when_all_are_clean(tmp_path):
+    """--verify 3: the clean final trajectory is run 3 more times, each recorded as a
+    verification; the loop ends violation-free only then."""
+    plain = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path / "a"), max_interactions=40))
+    verified = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path / "b"),
+                               max_interactions=40, verify=3))
+    runs = verified.summary["interactions"]
+    assert verified.summary["final"]["status"] == "violation-free"
+    assert [r["verification"] for r in runs[-3:]] == [True, True, True] and runs[-4]["verification"] is False
+    assert all(r["violations"] == 0 for r in runs[-4:])
+    assert len({r["T"] for r in runs[-4:]}) == 1                     # the same trajectory, run again
+    assert len(runs) >= len(plain.summary["interactions"]) + 3
+    with pytest.raises(ConfigError, match="verify must be an integer in"):
+        plan(PlanConfig(path="line", verify=-1, out=str(tmp_path / "c")))
+
+
+def test_a_verification_run_over_a_limit_sends_the_loop_back_to_marking(tmp_path):
+    """The Pinocchio plant's sensor noise (0.5%) makes runs at the joint-2 limit clean or not by
+    chance: with --verify 5 a dirty verification marks and relearns, and the end is 6 clean in a row."""
+    result = plan(PlanConfig(path="line", plant="pinocchio", learner="dp", out=str(tmp_path),
+                             torque=LOOP_TORQUE["pinocchio"], max_interactions=200, verify=5))
+    runs = result.summary["interactions"]
+    assert result.summary["final"]["status"] == "violation-free"
+    assert all(r["violations"] == 0 for r in runs[-6:]) and all(r["verification"] for r in runs[-5:])
+    assert any(r["verification"] and r["violations"] > 0 for r in runs)      # one was caught out

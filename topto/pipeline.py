@@ -85,6 +85,8 @@ class PlanConfig:
     #: Model-based planners (``toppra``, ``dp-torque``) planned on the nominal model and run
     #: on the plant after the loop, for comparison.
     baselines: list = field(default_factory=list)
+    #: Runs of the final trajectory after its first clean one that must be clean too.
+    verify: int = 0
 
 
 @dataclass
@@ -108,6 +110,8 @@ class Interaction:
     violations: object
     marked: np.ndarray
     plant_s: float
+    #: A repeat of the previous run's trajectory (``--verify``).
+    verification: bool = False
 
     def record(self) -> dict:
         """The run's entry in ``summary.json``'s ``interactions``."""
@@ -127,6 +131,7 @@ class Interaction:
             "tracking_error_max": info.get("tracking_error_max"),
             "tracking_error_rms": info.get("tracking_error_rms"),
             "partial": bool(info.get("partial", False)),
+            "verification": self.verification,
         }
 
 
@@ -415,6 +420,8 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     runs = config.max_interactions
     if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 100_000:
         raise ConfigError(f"max interactions must be an integer in [1, 100000], got {runs!r}")
+    if isinstance(config.verify, bool) or not isinstance(config.verify, int) or not 0 <= config.verify <= 1000:
+        raise ConfigError(f"verify must be an integer in [0, 1000], got {config.verify!r}")
     from .baselines import BASELINES
 
     if not isinstance(config.baselines, (list, tuple)):
@@ -512,7 +519,7 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
                  run_dir=out, **plant_kwargs) as plant:
         summary["plant_info"] = plant.describe()
         summary["plant_model_files"] = [os.path.basename(f) for f in plant.save_model(out)]
-        loop = _Loop(out, summary, robot, limits, plant, config.plant, marking, on_interaction)
+        loop = _Loop(out, summary, robot, limits, plant, config.plant, marking, on_interaction, config.verify)
         interactions = loop.run(problem, learner, learned, path, trajectory, sample, runs, say,
                                 progress)
         if config.baselines:
@@ -539,7 +546,8 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
 class _Loop:
     """Step 2: run, measure, mark, relearn — each run written as soon as it is measured."""
 
-    def __init__(self, out, summary, robot, limits, plant, plant_name, marking, on_interaction):
+    def __init__(self, out, summary, robot, limits, plant, plant_name, marking, on_interaction, verify: int = 0):
+        self.verify = verify
         self.out, self.summary, self.robot, self.limits = out, summary, robot, limits
         self.plant, self.plant_name, self.marking = plant, plant_name, marking
         self.on_interaction = on_interaction or (lambda record: None)
@@ -549,8 +557,10 @@ class _Loop:
         self.problem = problem
         interactions: list[Interaction] = []
         k = 0
+        clean = 0                 # clean runs in a row of the current trajectory
         while True:
             say(f"run {k} on plant {self.plant_name}")
+            verifying = clean > 0
             measurement, plant_s, fault = self._execute(k, trajectory, sample)
             violations = find_violations(trajectory, measurement, self.limits["torque"])
             if fault is not None and self._goes_on_after(fault):
@@ -559,7 +569,9 @@ class _Loop:
                 over = violations.over.copy()
                 over[-1] = True
                 violations = Violations(violations.ratio, over, violations.segment)
-            done = violations.count == 0 and fault is None
+            clean = clean + 1 if violations.count == 0 and fault is None else 0
+            # A clean run is repeated --verify more times: sensor noise alone can make one clean.
+            done = clean > self.verify
             last = done or k + 1 >= runs
             marks, failure = np.zeros(self.problem.grid.shape, bool), None
             if fault is not None and not self._goes_on_after(fault):
@@ -575,7 +587,7 @@ class _Loop:
                     marks = self._marks(learned.path, violations)
                 except ToptoError as exc:
                     failure = exc
-            step = Interaction(k, learned, trajectory, measurement, violations, marks, plant_s)
+            step = Interaction(k, learned, trajectory, measurement, violations, marks, plant_s, verifying)
             interactions.append(step)
             self._record(step, trajectory, sample, measurement)     # the run is kept whatever follows
             if failure is not None:
@@ -584,6 +596,10 @@ class _Loop:
             if last:
                 self._finish(step, "violation-free" if done else "max-interactions")
                 return interactions
+            if clean:                                  # a verification run of the same trajectory
+                say(f"verifying the trajectory of run {k - clean + 1} ({clean} of {self.verify + 1} clean)")
+                k += 1
+                continue
             if not marks.any():
                 self._finish(step, "marking-stuck")
                 raise LearningError(f"run {k} exceeded the torque limits but marking '{self.marking.name}' "
