@@ -231,3 +231,32 @@ def test_a_verification_run_over_a_limit_sends_the_loop_back_to_marking(tmp_path
     assert result.summary["final"]["status"] == "violation-free"
     assert all(r["violations"] == 0 for r in runs[-6:]) and all(r["verification"] for r in runs[-5:])
     assert any(r["verification"] and r["violations"] > 0 for r in runs)      # one was caught out
+
+
+def test_a_median_filter_ignores_a_single_sample_spike_and_keeps_a_real_excursion(line_problem, line_path):
+    from topto.learners.dp import DPLearner
+    from topto.marking import find_violations
+    from topto.measurement import Measurement
+
+    trajectory = DPLearner().learn(line_problem).trajectory(line_problem, line_path)
+    t = np.arange(0, trajectory.duration, 1e-3)
+    limit = np.full(6, 10.0)
+    tau = np.full((t.size, 6), 5.0)
+    tau[100, 2] = 10.5                                 # one noisy sample
+    tau[300:302, 4] = -10.5                            # two samples: an excursion
+    m = Measurement(t=t, q=np.zeros((t.size, 6)), tau=tau)
+    raw = find_violations(trajectory, m, limit)
+    filtered = find_violations(trajectory, m, limit, window=3)
+    assert raw.count == 3 and np.flatnonzero(filtered.over).tolist() == [300, 301]
+    assert np.array_equal(filtered.ratio, raw.ratio)     # peaks are reported raw
+    assert find_violations(trajectory, m, limit, margin=0.6).count == t.size     # 5 > 0.4 × 10
+
+
+def test_a_torque_margin_keeps_the_final_run_that_far_below_the_limits(tmp_path):
+    result = plan(PlanConfig(path="line", plant="pinocchio", learner="dp", out=str(tmp_path),
+                             torque=LOOP_TORQUE["pinocchio"], max_interactions=300, torque_margin=0.02))
+    final = result.summary["final"]
+    assert final["status"] == "violation-free" and max(final["max_torque_ratio"]) <= 0.98
+    assert result.summary["marking"]["torque_margin"] == 0.02
+    with pytest.raises(ConfigError, match="torque filter must be an odd integer"):
+        plan(PlanConfig(path="line", torque_filter=2, out=str(tmp_path / "x")))

@@ -95,6 +95,8 @@ def plan(
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
     figures: bool = typer.Option(True, "--figures/--no-figures", help="Draw the run's figures (PNG) into its directory."),
     verify: Optional[int] = typer.Option(None, "--verify", help="Run a clean trajectory K more times; the loop ends only when all are clean.  [default: 0]"),
+    torque_margin: Optional[float] = typer.Option(None, "--torque-margin", help="A sample is over when it passes (1 − margin) × the limit.  [default: 0]"),
+    torque_filter: Optional[int] = typer.Option(None, "--torque-filter", help="Odd window of a running median of |τ| before comparing with the limit.  [default: 1: none]"),
     baseline: Optional[str] = typer.Option(None, "--baseline", help="Model-based planners to compare, run on the plant after the loop: ni, toppra, dp-torque, oracle (comma-separated)."),
     resume: Optional[str] = typer.Option(None, "--resume", help="Run directory of an earlier plan to continue, with its own configuration (e.g. once a replay plant's measurement is there)."),
 ):
@@ -119,7 +121,7 @@ def plan(
         "control_period": control_period, "out": out_dir, "mismatch": mismatch,
         "max_interactions": max_interactions, "marking": marking,
         "baselines": [b.strip() for b in baseline.split(",") if b.strip()] if baseline else None,
-        "verify": verify,
+        "verify": verify, "torque_margin": torque_margin, "torque_filter": torque_filter,
     }
     if resume is not None:
         option = {"velocity": "vel-limit", "acceleration": "acc-limit", "torque": "torque-limit"}

@@ -40,7 +40,7 @@ CONFIG_KEYS = {
     "robot": str, "path": str, "plant": str, "learner": str,
     "constraints": str, "grid": (str, list), "seed": int, "episodes": int,
     "control_period": (int, float), "out": str, "mismatch": str, "max_interactions": int,
-    "marking": str, "baselines": list, "verify": int,
+    "marking": str, "baselines": list, "verify": int, "torque_margin": (int, float), "torque_filter": int,
 }
 TABLES = {"limits": ("velocity", "acceleration", "torque"), "learner_options": None,
           "plant_options": None}

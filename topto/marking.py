@@ -61,16 +61,30 @@ class Violations:
         return np.unique(self.segment[self.over])
 
 
-def find_violations(trajectory: Trajectory, measurement: Measurement, torque_limit) -> Violations:
+def find_violations(trajectory: Trajectory, measurement: Measurement, torque_limit, *, margin: float = 0.0,
+                    window: int = 1) -> Violations:
     """Map every measured sample to its grid segment and compare it with the limits.
 
     Args:
         trajectory: The trajectory that was executed (its clock starts at 0).
         measurement: What the plant measured, at any sample times.
         torque_limit: Per-joint torque limit [N·m].
+        margin: A sample is over when its torque passes ``(1 − margin)`` × the limit: the
+            final trajectory then keeps that fraction of the limit in hand against the
+            sensor's noise [-].
+        window: Odd number of samples of a centred running median of |τ| per joint taken
+            before the comparison (1: none). 3 ignores a single-sample spike (noise) and
+            keeps any excursion of 2 samples or more; it can also hide a real 1-sample peak.
+
+    ``ratio`` (and so the peaks reported) is always the raw ``|τ| / τ_limit``.
     """
     ratio = np.abs(measurement.tau) / np.asarray(torque_limit, dtype=float)
-    return Violations(ratio=ratio, over=np.any(ratio > 1.0, axis=1),
+    judged = ratio
+    if window > 1:
+        from scipy.ndimage import median_filter
+
+        judged = median_filter(ratio, size=(window, 1), mode="nearest")
+    return Violations(ratio=ratio, over=np.any(judged > 1.0 - margin, axis=1),
                       segment=trajectory.segment_at(measurement.t))
 
 

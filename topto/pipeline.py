@@ -87,6 +87,10 @@ class PlanConfig:
     baselines: list = field(default_factory=list)
     #: Runs of the final trajectory after its first clean one that must be clean too.
     verify: int = 0
+    #: A measured sample is over when it passes (1 − torque_margin) × the limit.
+    torque_margin: float = 0.0
+    #: Odd window of the running median of |τ| before comparing (1: none).
+    torque_filter: int = 1
 
 
 @dataclass
@@ -422,6 +426,11 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         raise ConfigError(f"max interactions must be an integer in [1, 100000], got {runs!r}")
     if isinstance(config.verify, bool) or not isinstance(config.verify, int) or not 0 <= config.verify <= 1000:
         raise ConfigError(f"verify must be an integer in [0, 1000], got {config.verify!r}")
+    margin, window = config.torque_margin, config.torque_filter
+    if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0.0 <= margin < 0.5:
+        raise ConfigError(f"torque margin must be a number in [0, 0.5), got {margin!r}")
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1 or window % 2 == 0 or window > 101:
+        raise ConfigError(f"torque filter must be an odd integer in [1, 101], got {window!r}")
     from .baselines import BASELINES
 
     if not isinstance(config.baselines, (list, tuple)):
@@ -480,7 +489,9 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         "mismatch": profile.to_dict() if profile is not None else None,
         "learner": config.learner,
         "learner_params": learner.params(),
-        "marking": {"name": config.marking, **marking.params()},
+        "marking": {"name": config.marking, **marking.params(), "torque_margin": config.torque_margin,
+                    "torque_filter": config.torque_filter},
+        "verify": config.verify,
         "max_interactions": runs,
         "constraints": config.constraints,
         "grid": [problem.grid.n, problem.grid.m],
@@ -519,7 +530,8 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
                  run_dir=out, **plant_kwargs) as plant:
         summary["plant_info"] = plant.describe()
         summary["plant_model_files"] = [os.path.basename(f) for f in plant.save_model(out)]
-        loop = _Loop(out, summary, robot, limits, plant, config.plant, marking, on_interaction, config.verify)
+        loop = _Loop(out, summary, robot, limits, plant, config.plant, marking, on_interaction, config.verify,
+                     config.torque_margin, config.torque_filter)
         interactions = loop.run(problem, learner, learned, path, trajectory, sample, runs, say,
                                 progress)
         if config.baselines:
@@ -546,8 +558,9 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
 class _Loop:
     """Step 2: run, measure, mark, relearn — each run written as soon as it is measured."""
 
-    def __init__(self, out, summary, robot, limits, plant, plant_name, marking, on_interaction, verify: int = 0):
-        self.verify = verify
+    def __init__(self, out, summary, robot, limits, plant, plant_name, marking, on_interaction, verify: int = 0,
+                 margin: float = 0.0, window: int = 1):
+        self.verify, self.margin, self.window = verify, float(margin), window
         self.out, self.summary, self.robot, self.limits = out, summary, robot, limits
         self.plant, self.plant_name, self.marking = plant, plant_name, marking
         self.on_interaction = on_interaction or (lambda record: None)
@@ -562,7 +575,8 @@ class _Loop:
             say(f"run {k} on plant {self.plant_name}")
             verifying = clean > 0
             measurement, plant_s, fault = self._execute(k, trajectory, sample)
-            violations = find_violations(trajectory, measurement, self.limits["torque"])
+            violations = find_violations(trajectory, measurement, self.limits["torque"], margin=self.margin,
+                                         window=self.window)
             if fault is not None and self._goes_on_after(fault):
                 # The drive's own torque ceiling was exceeded at its last sample: a violation
                 # there, even when that sample's reading (noise, bias) is just under the limit.
