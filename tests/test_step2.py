@@ -260,3 +260,18 @@ def test_a_torque_margin_keeps_the_final_run_that_far_below_the_limits(tmp_path)
     assert result.summary["marking"]["torque_margin"] == 0.02
     with pytest.raises(ConfigError, match="torque filter must be an odd integer"):
         plan(PlanConfig(path="line", torque_filter=2, out=str(tmp_path / "x")))
+
+
+def test_ctrl_c_in_the_loop_keeps_the_runs_and_says_how_to_go_on(tmp_path):
+    from topto.errors import Interrupted
+
+    def stop_after_first(record):
+        if record["k"] == 0:
+            raise KeyboardInterrupt
+
+    with pytest.raises(Interrupted, match=r"after 1 complete run\(s\) on the plant, kept in .*topto plan --resume"):
+        plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path)), on_interaction=stop_after_first)
+    summary = json.load(open(tmp_path / "summary.json"))
+    assert summary["final"]["status"] == "interrupted" and len(summary["interactions"]) == 1
+    assert os.path.isfile(tmp_path / "interactions" / "000" / "measurement.csv")
+    assert os.path.isfile(tmp_path / "plan.json")          # what --resume runs again

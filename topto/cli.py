@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from .errors import ConfigError, MeasurementPending, ToptoError
+from .errors import ConfigError, Interrupted, MeasurementPending, ToptoError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   rich_markup_mode=None,
@@ -33,6 +33,9 @@ def reports_errors(fn):
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
+        except Interrupted as exc:
+            err.print(f"topto: {exc}", markup=False)
+            raise typer.Exit(130) from None
         except MeasurementPending as exc:
             # Not an error: the plant waits for the user's measurement (exit 3).
             err.print(f"topto: waiting for a measurement: {exc}", markup=False)

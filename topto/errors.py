@@ -85,6 +85,10 @@ class DriveFault(PlantError):
         self.node, self.kind, self.code, self.measurement = node, kind, code, measurement
 
 
+class Interrupted(ToptoError, KeyboardInterrupt):
+    """The user stopped a plan (Ctrl-C); the message says what was kept and how to go on."""
+
+
 class MeasurementPending(PlantError):
     """A plant handed the trajectory out and waits for its measurement (file exchange).
 

@@ -25,7 +25,8 @@ from typing import Callable
 import numpy as np
 
 from . import __version__
-from .errors import ConfigError, LearningError, MeasurementPending, PlantError, ToptoError, first_line, read_text
+from .errors import (ConfigError, Interrupted, LearningError, MeasurementPending, PlantError, ToptoError,
+                     first_line, read_text)
 from .marking import Violations, find_violations
 from .constraints import validate_limits
 from .problem import build_problem, check_grid_fits
@@ -532,8 +533,17 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         summary["plant_model_files"] = [os.path.basename(f) for f in plant.save_model(out)]
         loop = _Loop(out, summary, robot, limits, plant, config.plant, marking, on_interaction, config.verify,
                      config.torque_margin, config.torque_filter)
-        interactions = loop.run(problem, learner, learned, path, trajectory, sample, runs, say,
-                                progress)
+        try:
+            interactions = loop.run(problem, learner, learned, path, trajectory, sample, runs, say,
+                                    progress)
+        except KeyboardInterrupt:
+            # Ctrl-C: every complete run is on disk already; say so, and how to go on.
+            done = len(summary["interactions"])
+            summary["final"] = {"status": "interrupted", "interactions": done,
+                                "error": "interrupted by the user (Ctrl-C)"}
+            write_json(os.path.join(out, "summary.json"), summary)
+            raise Interrupted(f"interrupted after {done} complete run(s) on the plant, kept in {out}; "
+                              f"run it again with: topto plan --resume {out}") from None
         if config.baselines:
             summary["baselines"] = {}
             for name in config.baselines:
