@@ -52,6 +52,12 @@ def _parse_json(text: str, file: str):
         raise PathError(f"{file}: waypoints must be lists of numbers of equal length") from None
     if names is not None and (not isinstance(names, list) or not all(isinstance(n, str) for n in names)):
         raise PathError(f"{file}: 'joint_names' must be a list of strings")
+    if q.ndim != 2 or q.shape[0] == 0 or q.shape[1] == 0:
+        raise PathError(f"{file}: 'q' must be a list of waypoints, each a list of joint positions")
+    if not np.all(np.isfinite(q)):
+        raise PathError(f"{file}: waypoints must be finite numbers")
+    if s is not None and s.ndim != 1:
+        raise PathError(f"{file}: 's' must be a list of numbers")
     return names, s, q
 
 
