@@ -3,7 +3,6 @@ joint, the limit, the time and the value; a trajectory just inside every limit p
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from topto.pipeline import resolve_limits
