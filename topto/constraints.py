@@ -77,6 +77,23 @@ class LinearRows:
             raise ValueError("row bounds must contain 0 (lower ≤ 0 ≤ upper)")
 
 
+def sdd_bounds(a, b, lower, upper, x):
+    """``(s̈_min, s̈_max)`` allowed by rows ``lower ≤ a s̈ + b x ≤ upper`` at ṡ² = ``x``.
+
+    The rows lie along the last axis (``x`` broadcasts against them). A state that
+    violates a pure state row (``a = 0``) gets ``s̈_min = +inf, s̈_max = −inf``.
+    """
+    moving = a != 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r1 = np.where(moving, (lower - b * x) / a, -np.inf)
+        r2 = np.where(moving, (upper - b * x) / a, np.inf)
+    lo = np.max(np.minimum(r1, r2), axis=-1)
+    hi = np.min(np.maximum(r1, r2), axis=-1)
+    bx = b * x
+    state_ok = np.all(moving | ((lower <= bx) & (bx <= upper)), axis=-1)
+    return np.where(state_ok, lo, np.inf), np.where(state_ok, hi, -np.inf)
+
+
 class ConstraintSet(abc.ABC):
     """Constraints of a path in the phase plane.
 
@@ -112,19 +129,7 @@ class ConstraintSet(abc.ABC):
         s, sd = np.broadcast_arrays(np.atleast_1d(np.asarray(s, float)),
                                     np.atleast_1d(np.asarray(sd, float)))
         rows = self.rows(s)
-        x = (sd ** 2)[:, None]
-        a, b = rows.a, rows.b
-        moving = a != 0.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r1 = np.where(moving, (rows.lower - b * x) / a, -np.inf)
-            r2 = np.where(moving, (rows.upper - b * x) / a, np.inf)
-        lo = np.max(np.minimum(r1, r2), axis=1)
-        hi = np.min(np.maximum(r1, r2), axis=1)
-        bx = b * x
-        state_ok = np.all(moving | ((rows.lower <= bx) & (bx <= rows.upper)), axis=1)
-        lo = np.where(state_ok, lo, np.inf)
-        hi = np.where(state_ok, hi, -np.inf)
-        return lo, hi
+        return sdd_bounds(rows.a, rows.b, rows.lower, rows.upper, (sd ** 2)[:, None])
 
     def action_table(self, grid: PhaseGrid) -> "ActionTable":
         """The feasible next-velocity index range of every grid state.

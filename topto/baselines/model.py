@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..constraints import LIMIT_MARGIN, KinematicConstraints, LinearRows, validate_limits
+from ..constraints import LIMIT_MARGIN, KinematicConstraints, LinearRows, sdd_bounds, validate_limits
 from ..errors import ConfigError, LearningError
 from ..robot import inverse_dynamics
 
@@ -129,9 +129,18 @@ def model_peaks(trajectory, model, torque, coulomb=None, period: float = CHECK_P
                 bias=None) -> np.ndarray:
     """Peak |τ| / τ_max per joint of ``model`` (with friction and a sensor bias, if given)
     along ``trajectory`` sampled at ``period``."""
+    return _torque_peaks(_sampled(trajectory, period), model, torque, coulomb, viscous, bias)
+
+
+def _sampled(trajectory, period: float):
+    """``trajectory`` sampled every ``period``, unless it would not fit in memory (a plan that stalls)."""
     if trajectory.duration / period > 5e7:
         raise LearningError(f"the plan lasts {trajectory.duration:.3g} s: it does not move")
-    ref = trajectory.sample(period)
+    return trajectory.sample(period)
+
+
+def _torque_peaks(ref, model, torque, coulomb=None, viscous=None, bias=None) -> np.ndarray:
+    """Peak |τ| / τ_max per joint of ``model`` along the sampled trajectory ``ref``."""
     tau = inverse_dynamics(model, model.createData(), ref.q, ref.qd, ref.qdd)
     if coulomb is not None:
         tau = tau + np.asarray(coulomb) * np.sign(ref.qd)
@@ -140,6 +149,16 @@ def model_peaks(trajectory, model, torque, coulomb=None, period: float = CHECK_P
     if bias is not None:
         tau = tau + np.asarray(bias)
     return np.max(np.abs(tau), axis=0) / np.asarray(torque, dtype=float)
+
+
+def _overshoot(trajectory, model, limits, coulomb) -> tuple[np.ndarray, float]:
+    """Model torque peaks per joint, and the worst ratio to any limit (torque, joint velocity
+    or acceleration) along ``trajectory``, sampled once every :data:`CHECK_PERIOD`."""
+    sample = _sampled(trajectory, CHECK_PERIOD)
+    peaks = _torque_peaks(sample, model, limits["torque"], coulomb)
+    kinematic = max(float(np.max(np.abs(sample.qd) / limits["velocity"])),
+                    float(np.max(np.abs(sample.qdd) / limits["acceleration"])))
+    return peaks, max(float(peaks.max()), kinematic)
 
 
 def run_baseline(name: str, path, limits: dict, model, grid: tuple[int, int], *, coulomb=None,
@@ -206,18 +225,9 @@ def _oracle(path, limits, dynamics, grid, iterations: int = 3) -> BaselineResult
 
 
 def _bounds(rows, k: int, x: float) -> tuple[float, float]:
-    """s̈ bounds of the state (s_k, ṡ² = x) from the rows at s_k (−inf/inf free; lo > hi: infeasible)."""
-    a, bx = rows.a[k], rows.b[k] * x
-    lo, hi = -np.inf, np.inf
-    moving = a != 0.0
-    r1 = (rows.lower[k][moving] - bx[moving]) / a[moving]
-    r2 = (rows.upper[k][moving] - bx[moving]) / a[moving]
-    if r1.size:
-        lo, hi = float(np.max(np.minimum(r1, r2))), float(np.min(np.maximum(r1, r2)))
-    still = ~moving
-    if np.any((bx[still] < rows.lower[k][still]) | (bx[still] > rows.upper[k][still])):
-        return np.inf, -np.inf
-    return lo, hi
+    """s̈ bounds of the state (s_k, ṡ² = x) from the rows at s_k (lo > hi: infeasible)."""
+    lo, hi = sdd_bounds(rows.a[k], rows.b[k], rows.lower[k], rows.upper[k], x)
+    return float(lo), float(hi)
 
 
 def _ni(path, limits, model, coulomb, points: int = NI_POINTS) -> BaselineResult:
@@ -260,11 +270,7 @@ def _ni(path, limits, model, coulomb, points: int = NI_POINTS) -> BaselineResult
         sd = np.sqrt(x)
         sd[-1] = 0.0
         trajectory = Trajectory(path, s_pts, sd)
-        peaks = model_peaks(trajectory, model, limits["torque"], coulomb)
-        sample = trajectory.sample(CHECK_PERIOD)
-        kin = max(float(np.max(np.abs(sample.qd) / limits["velocity"])),
-                  float(np.max(np.abs(sample.qdd) / limits["acceleration"])))
-        worst = max(float(peaks.max()), kin)
+        peaks, worst = _overshoot(trajectory, model, limits, coulomb)
         if worst <= 1.0:
             break
         shrink /= worst * (1 + 1e-4)
@@ -337,11 +343,7 @@ def _toppra(path, limits, model, n: int, coulomb) -> BaselineResult:
         sd[0] = sd[-1] = 0.0
         sd[1:-1] = np.maximum(sd[1:-1], 1e-9)
         trajectory = Trajectory(path, columns, sd)
-        peaks = model_peaks(trajectory, model, limits["torque"], coulomb)
-        sample = trajectory.sample(CHECK_PERIOD)
-        kin = max(float(np.max(np.abs(sample.qd) / limits["velocity"])),
-                  float(np.max(np.abs(sample.qdd) / limits["acceleration"])))
-        worst = max(float(peaks.max()), kin)
+        peaks, worst = _overshoot(trajectory, model, limits, coulomb)
         if worst <= 1.0:
             break
         shrink /= worst * (1 + 1e-4)          # overshoot between columns: plan again, tighter
