@@ -158,7 +158,8 @@ def plan(
         def interaction(record):
             log.print(interaction_line(record, config.max_interactions), markup=False)
 
-        result = run_plan(config, progress=progress, stage=stage, on_interaction=interaction)
+        result = run_plan(config, progress=progress, stage=stage, on_interaction=interaction,
+                          resume=resume is not None)
         if figures:
             from .figures import draw_figures
 

@@ -30,6 +30,9 @@ from .errors import (ConfigError, Interrupted, LearningError, MeasurementPending
 from .marking import Violations, find_violations
 from .constraints import validate_limits
 from .problem import build_problem, check_grid_fits
+from .checkpoint import (LEARNED_FILE, RECORD_FILE, RUN_FILE, STATE_FILE, STEP1_FILE, InteractionWriter,
+                         committed_folders, drop_partial, fingerprint, load_learned, read_committed, save_learned,
+                         save_state, write_run_arrays)
 from .rundir import new_run_dir, trajectory_columns, write_csv, write_json
 from .safety import SafetyError, check_before_execution
 
@@ -48,7 +51,8 @@ RESERVED_PLANT_OPTIONS = ("robot", "control_period", "seed", "mismatch", "torque
                           "velocity_limit", "run_dir")
 #: The run's configuration, written before any work: what ``--resume`` reads.
 PLAN_FILE = "plan.json"
-PLAN_SCHEMA = 1
+#: 2: runs are committed with their learner state (topto.checkpoint) and resumed from it.
+PLAN_SCHEMA = 2
 #: Longest trajectory, in control samples, that topto samples and sends (~28 h at 1 ms).
 MAX_SAMPLES = 10 ** 8
 
@@ -117,6 +121,15 @@ class Interaction:
     plant_s: float
     #: A repeat of the previous run's trajectory (``--verify``).
     verification: bool = False
+    #: Why the plant stopped or tripped during the run (None: it ran to the end).
+    fault: str | None = None
+    #: The plant stopped the run at the fault (else it tripped, was marked, and topto goes on).
+    stopped: bool = False
+
+    @property
+    def clean(self) -> bool:
+        """Ran to the end with no sample over a limit."""
+        return self.violations.count == 0 and self.fault is None
 
     def record(self) -> dict:
         """The run's entry in ``summary.json``'s ``interactions``."""
@@ -137,6 +150,8 @@ class Interaction:
             "tracking_error_rms": info.get("tracking_error_rms"),
             "partial": bool(info.get("partial", False)),
             "verification": self.verification,
+            "fault": self.fault,
+            "stopped": self.stopped,
         }
 
 
@@ -243,7 +258,9 @@ def _refuse_another_run(out: str, record: dict) -> None:
     except (OSError, ValueError, AttributeError):
         old = None
     new = json.loads(json.dumps(record["config"]))
+    new.pop("out", None)               # a run directory moved elsewhere is the same run
     if isinstance(old, dict):
+        old = {k: v for k, v in old.items() if k != "out"}
         # A key added to PlanConfig since that run was recorded takes its default there.
         defaults = json.loads(json.dumps(dataclasses.asdict(PlanConfig())))
         old = {**{k: defaults[k] for k in new if k not in old and k in defaults}, **old}
@@ -372,11 +389,14 @@ def _options(factory, options: dict, what: str, name: str):
 
 def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], None] | None = None,
          stage: Callable[[str], None] | None = None,
-         on_interaction: Callable[[dict], None] | None = None) -> PlanResult:
+         on_interaction: Callable[[dict], None] | None = None, resume: bool = False) -> PlanResult:
     """Run both steps and write the run directory.
 
     Args:
         config: What to run.
+        resume: Continue the runs already in ``config.out`` (see :func:`resume_config`):
+            step 1 and every complete run are read back, not done again, and the loop
+            goes on from the last one with the learner's saved state and marks.
         registry: Plugin registry (default: the installed plugins).
         progress: ``progress(episodes_done, episode_cap)`` while learning.
         stage: ``stage(message)`` as each stage starts.
@@ -442,6 +462,9 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     out = _prepare_out(config.out)
     record = _plan_record(out, config)
     _refuse_another_run(out, record)
+    if not resume and committed_folders(out):
+        raise ConfigError(f"{out} holds {len(committed_folders(out))} complete run(s) of this configuration: "
+                          f"continue them with --resume {out}, or choose another --out")
 
     say(f"loading robot {config.robot}")
     robot = load_robot(config.robot, reg)
@@ -469,8 +492,18 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     learner = _create(learner_factory, "learner", config.learner, reg, **learner_kwargs)
     # Everything named is valid: record what --resume will run again.
     write_json(os.path.join(out, PLAN_FILE), record)
-    say(f"learning with {config.learner}")
-    learned = learner.learn(problem, progress=progress)
+    digest = fingerprint(problem, robot, path.derivatives(problem.grid.s)[0], limits)
+    earlier = _Earlier.read(out, digest, config.learner, problem, path) if resume else _Earlier()
+    if earlier.step1 is not None:
+        learned = earlier.step1
+        say(f"step 1 read back from {STEP1_FILE}; {len(earlier.interactions)} complete run(s) on the plant")
+    else:
+        say(f"learning with {config.learner}")
+        try:
+            learned = learner.learn(problem, progress=progress)
+        except KeyboardInterrupt:
+            raise Interrupted(f"interrupted while learning step 1 (nothing ran on the plant); "
+                              f"run it again with: topto plan --resume {out}") from None
     trajectory = learned.trajectory(problem, path)
     _check_sample_count(trajectory, robot.dof, config.control_period)
     sample = trajectory.sample(config.control_period)
@@ -516,9 +549,15 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
             "peak_velocity_ratio": peaks["velocity"].tolist(),
             "peak_acceleration_ratio": peaks["acceleration"].tolist(),
         },
-        "interactions": [],
+        "interactions": [step.record() for step in earlier.interactions],
         "final": None,
     }
+    if earlier.step1 is None:
+        save_learned(os.path.join(out, STEP1_FILE), learned, digest)
+    else:
+        summary["created"] = earlier.created or summary["created"]
+        summary["resumed"] = earlier.resumed + [{"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                                 "after_runs": len(earlier.interactions)}]
     _write_step1(out, summary, problem, path, sample, robot, constraints, learned)
 
     say(f"opening plant {config.plant}")
@@ -532,10 +571,14 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         summary["plant_info"] = plant.describe()
         summary["plant_model_files"] = [os.path.basename(f) for f in plant.save_model(out)]
         loop = _Loop(out, summary, robot, limits, plant, config.plant, marking, on_interaction, config.verify,
-                     config.torque_margin, config.torque_filter)
+                     config.torque_margin, config.torque_filter, digest)
+        if earlier.interactions:
+            # Seeded plants draw each run's noise from (seed, run number): go on where they were.
+            plant.continue_after(len(earlier.interactions))
+            loop.restore(earlier.interactions)
         try:
             interactions = loop.run(problem, learner, learned, path, trajectory, sample, runs, say,
-                                    progress)
+                                    progress, earlier.interactions)
         except KeyboardInterrupt:
             # Ctrl-C: every complete run is on disk already; say so, and how to go on.
             done = len(summary["interactions"])
@@ -565,85 +608,164 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
                       first.measurement, interactions)
 
 
+@dataclass
+class _Earlier:
+    """What earlier sessions left in a run directory for ``--resume`` (empty: start afresh)."""
+
+    #: Step 1's learning result, learner state included (None: step 1 must be learnt).
+    step1: object = None
+    #: The complete runs on the plant, in order, the newest with its learner state.
+    interactions: list = field(default_factory=list)
+    created: str | None = None
+    resumed: list = field(default_factory=list)
+
+    @classmethod
+    def read(cls, out: str, digest: str, learner: str, problem, path) -> "_Earlier":
+        """Read back ``out``; runs killed before they completed are deleted (they run again)."""
+        drop_partial(out)
+        folders = committed_folders(out)
+        step1_file = os.path.join(out, STEP1_FILE)
+        if not os.path.exists(step1_file):
+            if folders:
+                raise ConfigError(f"{out} holds runs but no {STEP1_FILE}: it was written by a topto without "
+                                  f"resumable runs; start a new run with another --out")
+            return cls()                      # killed while learning step 1: learn it again
+        step1 = load_learned(step1_file, digest, learner)
+        interactions = []
+        for k, folder in enumerate(folders):
+            newest = k == len(folders) - 1
+            learned = load_learned(os.path.join(folder, LEARNED_FILE), digest, learner,
+                                   os.path.join(folder, STATE_FILE) if newest else None)
+            run = read_committed(folder, problem.grid.shape)
+            record = run["record"]
+            interactions.append(Interaction(
+                k, learned, learned.trajectory(problem, path), run["measurement"], run["violations"],
+                run["marked"], float(record["plant_s"]), bool(record.get("verification")), record.get("fault"),
+                bool(record.get("stopped"))))
+        try:
+            with open(os.path.join(out, "summary.json"), encoding="utf-8") as fh:
+                old = json.load(fh)
+            created, resumed = old.get("created"), list(old.get("resumed") or [])
+        except (OSError, ValueError, AttributeError):
+            created, resumed = None, []
+        return cls(step1, interactions, created, resumed)
+
+
 class _Loop:
     """Step 2: run, measure, mark, relearn — each run written as soon as it is measured."""
 
     def __init__(self, out, summary, robot, limits, plant, plant_name, marking, on_interaction, verify: int = 0,
-                 margin: float = 0.0, window: int = 1):
+                 margin: float = 0.0, window: int = 1, digest: str = ""):
+        self.digest = digest          # the problem's fingerprint, written into each checkpoint
         self.verify, self.margin, self.window = verify, float(margin), window
         self.out, self.summary, self.robot, self.limits = out, summary, robot, limits
         self.plant, self.plant_name, self.marking = plant, plant_name, marking
         self.on_interaction = on_interaction or (lambda record: None)
         self.problem = None
 
-    def run(self, problem, learner, learned, path, trajectory, sample, runs, say, progress):
+    def restore(self, interactions: list[Interaction]) -> None:
+        """Take the complete runs of an earlier session as this loop's own."""
+        self.summary["interactions"] = [step.record() for step in interactions]
+        self.summary["step1"]["execution"] = self._step1_execution(interactions[0])
+        write_json(os.path.join(self.out, "summary.json"), self.summary)
+
+    def run(self, problem, learner, learned, path, trajectory, sample, runs, say, progress, done=()):
+        """Run, mark and relearn until done; ``done``: the complete runs of an earlier session."""
         self.problem = problem
-        interactions: list[Interaction] = []
-        k = 0
+        interactions: list[Interaction] = list(done)
         clean = 0                 # clean runs in a row of the current trajectory
+        for step in interactions:
+            clean = clean + 1 if step.clean else 0
+        for step in interactions[:-1]:
+            self.problem = self.problem.with_marked(step.marked)
+        # A resumed loop goes on from its last complete run, at the decision that followed it.
+        step = interactions[-1] if interactions else None
+        k = step.k if step is not None else 0
+        if step is not None:
+            learned, trajectory = step.learn, step.trajectory
+            sample = trajectory.sample(self.summary["control_period"])
+            say(f"resuming after run {k} ({len(interactions)} complete run(s) read back)")
         while True:
-            say(f"run {k} on plant {self.plant_name}")
-            verifying = clean > 0
-            measurement, plant_s, fault = self._execute(k, trajectory, sample)
-            violations = find_violations(trajectory, measurement, self.limits["torque"], margin=self.margin,
-                                         window=self.window)
-            if fault is not None and self._goes_on_after(fault):
-                # The drive's own torque ceiling was exceeded at its last sample: a violation
-                # there, even when that sample's reading (noise, bias) is just under the limit.
-                over = violations.over.copy()
-                over[-1] = True
-                violations = Violations(violations.ratio, over, violations.segment)
-            clean = clean + 1 if violations.count == 0 and fault is None else 0
+            if step is None:
+                say(f"run {k} on plant {self.plant_name}")
+                step = self._measure(k, learned, trajectory, sample, verifying=clean > 0)
+                clean = clean + 1 if step.clean else 0
+                resumed = False
+            else:
+                resumed = True
             # A clean run is repeated --verify more times: sensor noise alone can make one clean.
             done = clean > self.verify
             last = done or k + 1 >= runs
-            marks, failure = np.zeros(self.problem.grid.shape, bool), None
-            if fault is not None and not self._goes_on_after(fault):
+            if step.stopped:
+                if resumed:
+                    # The earlier session stopped on a drive fault: run that trajectory again.
+                    say(f"run {k} was stopped by the plant ({step.fault}); running its trajectory again")
+                    k, step, clean = k + 1, None, 0
+                    continue
                 # The drives stopped the run: keep what they measured, then stop.
-                step = Interaction(k, learned, trajectory, measurement, violations, marks, plant_s)
                 interactions.append(step)
-                self._record(step, trajectory, sample, measurement)
-                self._finish(step, "plant-failed", str(fault))
-                raise PlantError(f"run {k} on plant '{self.plant_name}' failed: {fault} "
-                                 f"(the {measurement.t.size} samples before it are kept in {self.out})") from None
-            if not last:
+                self._record(step, trajectory, sample)
+                self._finish(step, "plant-failed", step.fault)
+                raise PlantError(f"run {k} on plant '{self.plant_name}' failed: {step.fault} "
+                                 f"(the {step.measurement.t.size} samples before it are kept in {self.out})")
+            failure = None
+            if not last and not step.clean and not step.marked.any():
                 try:
-                    marks = self._marks(learned.path, violations)
+                    step.marked = self._marks(learned.path, step.violations)
                 except ToptoError as exc:
                     failure = exc
-            step = Interaction(k, learned, trajectory, measurement, violations, marks, plant_s, verifying)
-            interactions.append(step)
-            self._record(step, trajectory, sample, measurement)     # the run is kept whatever follows
+                if resumed and step.marked.any():     # marks the earlier session could not make
+                    self._remark(step)
+            if not resumed:
+                interactions.append(step)
+                self._record(step, trajectory, sample)     # the run is kept whatever follows
             if failure is not None:
                 self._finish(step, "marking-failed", str(failure))
                 raise ConfigError(f"{failure} (run directory {self.out})") from None
             if last:
                 self._finish(step, "violation-free" if done else "max-interactions")
                 return interactions
+            k += 1
+            step = None
             if clean:                                  # a verification run of the same trajectory
-                say(f"verifying the trajectory of run {k - clean + 1} ({clean} of {self.verify + 1} clean)")
-                k += 1
+                say(f"verifying the trajectory of run {k - clean} ({clean} of {self.verify + 1} clean)")
                 continue
+            marks = interactions[-1].marked
             if not marks.any():
-                self._finish(step, "marking-stuck")
-                raise LearningError(f"run {k} exceeded the torque limits but marking '{self.marking.name}' "
+                self._finish(interactions[-1], "marking-stuck")
+                raise LearningError(f"run {k - 1} exceeded the torque limits but marking '{self.marking.name}' "
                                     f"marked no new state (run directory {self.out})")
             self.problem = self.problem.with_marked(marks)
-            say(f"relearning after run {k} ({int(marks.sum())} states marked)")
+            say(f"relearning after run {k - 1} ({int(marks.sum())} states marked)")
+            failed = interactions[-1]
             try:
                 learned = learner.learn(self.problem, state=learned.state, progress=progress)
             except ToptoError as exc:
-                self._finish(step, "relearn-failed", str(exc))
-                raise LearningError(f"relearning after run {k}: {exc} (run directory {self.out})") from None
+                self._finish(failed, "relearn-failed", str(exc))
+                raise LearningError(f"relearning after run {k - 1}: {exc} (run directory {self.out})") from None
             try:
                 trajectory = learned.trajectory(self.problem, path)
                 _check_sample_count(trajectory, self.robot.dof, self._gate_period())
             except (ToptoError, ValueError) as exc:
-                self._finish(step, "relearn-failed", first_line(exc))
-                raise LearningError(f"relearning after run {k}: {first_line(exc)} "
+                self._finish(failed, "relearn-failed", first_line(exc))
+                raise LearningError(f"relearning after run {k - 1}: {first_line(exc)} "
                                     f"(run directory {self.out})") from None
             sample = trajectory.sample(self.summary["control_period"])
-            k += 1
+
+    def _measure(self, k, learned, trajectory, sample, verifying: bool) -> Interaction:
+        """Run ``trajectory`` on the plant and find where it went over (no marks yet)."""
+        measurement, plant_s, fault = self._execute(k, trajectory, sample)
+        violations = find_violations(trajectory, measurement, self.limits["torque"], margin=self.margin,
+                                     window=self.window)
+        if fault is not None and self._goes_on_after(fault):
+            # The drive's own torque ceiling was exceeded at its last sample: a violation
+            # there, even when that sample's reading (noise, bias) is just under the limit.
+            over = violations.over.copy()
+            over[-1] = True
+            violations = Violations(violations.ratio, over, violations.segment)
+        return Interaction(k, learned, trajectory, measurement, violations, np.zeros(self.problem.grid.shape, bool),
+                           plant_s, verifying, None if fault is None else str(fault),
+                           fault is not None and not self._goes_on_after(fault))
 
     def _marks(self, path, violations) -> np.ndarray:
         """The strategy's new marks, checked; the start column and the goal column are never marked."""
@@ -708,34 +830,59 @@ class _Loop:
         """An over-torque trip is a measurement too, when the plant was asked to go on after it."""
         return getattr(fault, "kind", None) == "over-torque" and getattr(self.plant, "on_trip", "stop") == "mark"
 
-    def _record(self, step: Interaction, trajectory, sample, measurement):
-        folder = os.path.join(self.out, "interactions", f"{step.k:03d}")
+    def _record(self, step: Interaction, trajectory, sample):
+        """Commit the run's folder (all its files, or none after a crash), then the summary."""
         names = self.robot.joint_names
-        write_csv(os.path.join(folder, "trajectory.csv"), trajectory_columns(sample), names)
+        measurement = step.measurement
+        writer = InteractionWriter(self.out, step.k)
+        write_csv(writer.path("trajectory.csv"), trajectory_columns(sample), names)
         reference = trajectory.at(measurement.t)
-        write_csv(os.path.join(folder, "measurement.csv"),
+        write_csv(writer.path("measurement.csv"),
                   [("t", measurement.t), ("segment", reference.segment), ("q", measurement.q),
                    ("tau", measurement.tau), ("error", reference.q - measurement.q)], names)
-        i, j = np.nonzero(step.marked)
-        g = self.problem.grid
-        write_csv(os.path.join(folder, "marked.csv"),
-                  [("i", i), ("j", j), ("s", g.s[i]), ("sd", g.sd[j])], names)
+        self._write_marks(writer.path, step)
+        save_learned(writer.path(LEARNED_FILE), step.learn, self.digest, keep_state=False)
+        save_state(writer.path(STATE_FILE), step.learn, self.digest)
         record = step.record()
+        write_json(writer.path(RECORD_FILE), record)
+        folder = writer.commit()
+        if step.k > 0:     # relearning continues from the newest state only
+            stale = os.path.join(os.path.dirname(folder), f"{step.k - 1:03d}", STATE_FILE)
+            if os.path.exists(stale):
+                os.unlink(stale)
         self.summary["interactions"].append(record)
         if step.k == 0:
-            ratio = step.violations.peak_ratio
-            self.summary["step1"]["execution"] = {
-                "executed": True,
-                "plant": self.summary.get("plant_info"),
-                "samples": int(measurement.t.size),
-                "peak_torque_ratio": ratio.tolist(),
-                "max_torque_ratio": float(ratio.max()),
-                "exceeded_joints": [names[j] for j in np.flatnonzero(ratio > 1.0)],
-            }
+            self.summary["step1"]["execution"] = self._step1_execution(step)
             write_csv(os.path.join(self.out, "measurement_step1.csv"),
                       [("t", measurement.t), ("q", measurement.q), ("tau", measurement.tau)], names)
         write_json(os.path.join(self.out, "summary.json"), self.summary)
         self.on_interaction(record)
+
+    def _write_marks(self, where, step: Interaction) -> None:
+        """``marked.csv`` (for people) and ``run.npz`` (exact, for --resume)."""
+        i, j = np.nonzero(step.marked)
+        g = self.problem.grid
+        write_csv(where("marked.csv"), [("i", i), ("j", j), ("s", g.s[i]), ("sd", g.sd[j])],
+                  self.robot.joint_names)
+        write_run_arrays(where(RUN_FILE), step.measurement, step.violations, step.marked)
+
+    def _remark(self, step: Interaction) -> None:
+        """Rewrite a complete run's marks (made on resume after the marking failed); each file atomically."""
+        folder = os.path.join(self.out, "interactions", f"{step.k:03d}")
+        self._write_marks(lambda name: os.path.join(folder, name), step)
+        self.summary["interactions"][step.k] = step.record()
+
+    def _step1_execution(self, step: Interaction) -> dict:
+        """``summary.json``'s ``step1.execution``: what run 0 measured."""
+        ratio = step.violations.peak_ratio
+        return {
+            "executed": True,
+            "plant": self.summary.get("plant_info"),
+            "samples": int(step.measurement.t.size),
+            "peak_torque_ratio": ratio.tolist(),
+            "max_torque_ratio": float(ratio.max()),
+            "exceeded_joints": [self.robot.joint_names[j] for j in np.flatnonzero(ratio > 1.0)],
+        }
 
     def _finish(self, step: Interaction, status: str, error: str | None = None):
         step1_T = self.summary["step1"]["T"]

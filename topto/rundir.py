@@ -22,16 +22,21 @@ import time
 
 import numpy as np
 
-__all__ = ["atomic_write", "write_json", "write_csv", "new_run_dir"]
+__all__ = ["atomic_write", "atomic_write_bytes", "fsync_dir", "write_json", "write_csv", "new_run_dir"]
 
 
 def atomic_write(path: str, data: str) -> None:
-    """Write ``data`` to ``path`` atomically."""
+    """Write ``data`` (text, UTF-8) to ``path`` atomically."""
+    atomic_write_bytes(path, data.encode("utf-8"))
+
+
+def atomic_write_bytes(path: str, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: temporary file, fsync, rename, fsync of the folder."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+        with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
@@ -40,7 +45,12 @@ def atomic_write(path: str, data: str) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    try:  # make the rename itself durable
+    fsync_dir(folder)
+
+
+def fsync_dir(folder: str) -> None:
+    """Make the entries of ``folder`` (a rename into it) durable; a no-op where unsupported."""
+    try:
         dfd = os.open(folder, os.O_RDONLY)
         try:
             os.fsync(dfd)

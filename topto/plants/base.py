@@ -38,6 +38,11 @@ class Plant(abc.ABC):
     def close(self) -> None:
         """Release the plant's resources (safe to call more than once)."""
 
+    def continue_after(self, runs: int) -> None:
+        """Called before the first run of a resumed session: ``runs`` executions were made
+        by earlier sessions. A seeded plant continues its per-run noise streams from there,
+        so that a resumed loop measures what an uninterrupted one would (default: nothing)."""
+
     @property
     def max_sample_gap(self) -> float:
         """Longest time between two measured samples the plant may return [s]
@@ -84,6 +89,9 @@ class SimulatedPlant(Plant):
         rng = np.random.default_rng([self.seed, self._executions])
         self._executions += 1
         return trajectory.sample(self.control_period), rng
+
+    def continue_after(self, runs: int) -> None:
+        self._executions = int(runs)
 
     def close(self) -> None:
         self._closed = True

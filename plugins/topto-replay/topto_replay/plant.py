@@ -103,6 +103,10 @@ class ReplayPlant(Plant):
     def max_sample_gap(self) -> float:
         return self.max_gap_s
 
+    def continue_after(self, runs: int) -> None:
+        """A resumed loop's next run is run ``runs`` (its folder ``run-<runs>``)."""
+        self._runs = int(runs)
+
     def run_folder(self, k: int) -> str:
         """Where run ``k``'s files are."""
         return os.path.join(self.folder, f"run-{k:03d}")
