@@ -164,13 +164,13 @@ def _topto(*args, **kwargs):
 
 def _wait_for(folder: str, proc, timeout: float = 60.0) -> None:
     end = time.monotonic() + timeout
-    while not os.path.isdir(folder):
+    while not os.path.exists(folder):
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < end, f"{folder} never appeared"
         time.sleep(0.005)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT, signal.SIGTERM])
 def test_the_topto_command_killed_or_interrupted_mid_loop_resumes_to_the_same_result(tmp_path, reference, sig):
     out = str(tmp_path / "run")
     args = ["plan", "--path", "cosine", "--plant", "pinocchio", "--mismatch", "friction", "--grid", "100x120",
@@ -179,7 +179,7 @@ def test_the_topto_command_killed_or_interrupted_mid_loop_resumes_to_the_same_re
     _wait_for(os.path.join(out, "interactions", "003"), proc)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
-    if sig == signal.SIGINT:
+    if sig != signal.SIGKILL:          # Ctrl-C, or `kill PID`: a clean stop
         assert proc.returncode == 130 and "Traceback" not in err
         assert f"topto plan --resume {out}" in err and len(err.strip().splitlines()) == 1, err
     else:
@@ -192,3 +192,20 @@ def test_the_topto_command_killed_or_interrupted_mid_loop_resumes_to_the_same_re
     assert _figures(summary["interactions"]) == _figures(reference.summary["interactions"])
     assert summary["final"]["T"] == reference.summary["final"]["T"]
     assert summary["resumed"][-1]["after_runs"] == done
+
+
+def test_ctrl_c_while_learning_step_1_says_how_to_resume(tmp_path):
+    out = str(tmp_path / "run")
+    pytest.importorskip("topto_qlearning")
+    # q-learning (a plugin the README installs) learns the cosine for ~4 s.
+    env = {k: v for k, v in os.environ.items() if k != "TOPTO_DISABLE_PLUGIN_AUTOLOAD"}
+    proc = _topto("plan", "--path", "cosine", "--plant", "pinocchio", "--learner", "q-learning",
+                  "--no-figures", "--out", out, env=env)
+    _wait_for(os.path.join(out, "plan.json"), proc)      # written just before learning starts
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert err.strip() == (f"topto: interrupted while learning step 1 (nothing ran on the plant); "
+                           f"run it again with: topto plan --resume {out}")
+    assert not os.path.exists(os.path.join(out, "interactions"))

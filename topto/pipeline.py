@@ -490,20 +490,35 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     if config.episodes is not None:
         learner_kwargs.setdefault("max_episodes", config.episodes)
     learner = _create(learner_factory, "learner", config.learner, reg, **learner_kwargs)
+    digest = fingerprint(problem, robot, path.derivatives(problem.grid.s)[0], limits)
     # Everything named is valid: record what --resume will run again.
     write_json(os.path.join(out, PLAN_FILE), record)
-    digest = fingerprint(problem, robot, path.derivatives(problem.grid.s)[0], limits)
+    try:
+        return _steps(config, reg, out, robot, limits, path, path_name, path_file, constraints, problem, learner,
+                      marking, profile, plant_factory, warm_s, digest, resume, say, progress, on_interaction)
+    except Interrupted:
+        raise
+    except KeyboardInterrupt:
+        # Ctrl-C anywhere else (writing step 1, opening the plant, a baseline): what is
+        # complete is on disk; say where it stopped and how to go on.
+        if not os.path.exists(os.path.join(out, STEP1_FILE)):
+            where = "while learning step 1 (nothing ran on the plant)"
+        else:
+            where = f"after {len(committed_folders(out))} complete run(s) on the plant, kept in {out}"
+        raise Interrupted(f"interrupted {where}; run it again with: topto plan --resume {out}") from None
+
+
+def _steps(config, reg, out, robot, limits, path, path_name, path_file, constraints, problem, learner, marking,
+           profile, plant_factory, warm_s, digest, resume, say, progress, on_interaction) -> PlanResult:
+    """Step 1 (or read it back), then the loop on the plant, then the baselines."""
+    runs = config.max_interactions
     earlier = _Earlier.read(out, digest, config.learner, problem, path) if resume else _Earlier()
     if earlier.step1 is not None:
         learned = earlier.step1
         say(f"step 1 read back from {STEP1_FILE}; {len(earlier.interactions)} complete run(s) on the plant")
     else:
         say(f"learning with {config.learner}")
-        try:
-            learned = learner.learn(problem, progress=progress)
-        except KeyboardInterrupt:
-            raise Interrupted(f"interrupted while learning step 1 (nothing ran on the plant); "
-                              f"run it again with: topto plan --resume {out}") from None
+        learned = learner.learn(problem, progress=progress)
     trajectory = learned.trajectory(problem, path)
     _check_sample_count(trajectory, robot.dof, config.control_period)
     sample = trajectory.sample(config.control_period)
