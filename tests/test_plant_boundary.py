@@ -1,0 +1,113 @@
+"""No plant ever receives a trajectory over a kinematic limit (issue 7's bar), asserted
+at the plant boundary: a guard (a test fake wrapping the real Pinocchio plant) checks
+every setpoint it is sent, with its own arithmetic, before the plant runs it."""
+
+from __future__ import annotations
+
+import os
+import types
+
+import numpy as np
+import pytest
+
+from topto.errors import ToptoError
+from topto.pipeline import PlanConfig, plan
+from topto.plants.pinocchio_plant import PinocchioPlant
+from topto import hookimpl
+from topto.plugins import Registry
+
+hypothesis = pytest.importorskip("hypothesis")
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+RECEIVED: list[dict] = []
+#: A joint-space pick-and-place on the 7-axis iiwa (the paper's Cartesian paths leave its reach).
+IIWA_PATH = os.path.join(os.path.dirname(__file__), "..", "examples", "paths", "iiwa_pick_place.csv")
+
+
+class GuardedPlant(PinocchioPlant):
+    """Test fake: the real Pinocchio plant, which first checks each setpoint it is sent."""
+
+    name = "guarded"
+
+    def __init__(self, robot, *, control_period=1e-3, seed=0, mismatch="none", torque_limit=None,
+                 velocity_limit=None):
+        super().__init__(robot, control_period=control_period, seed=seed, mismatch=mismatch,
+                         torque_limit=torque_limit, velocity_limit=velocity_limit)
+        self.velocity_limit = np.asarray(velocity_limit, float)
+
+    def execute(self, trajectory):
+        sample = trajectory.sample(self.control_period)       # exactly what the arm is commanded
+        robot = self.robot
+        worst = {
+            "position": max(float(np.max(robot.position_lower - sample.q)),
+                            float(np.max(sample.q - robot.position_upper))),
+            "velocity": float(np.max(np.abs(sample.qd) / self.velocity_limit)),
+            "acceleration": float(np.max(np.abs(sample.qdd) / GUARD["acceleration"])),
+        }
+        RECEIVED.append(worst)
+        assert worst["position"] <= 0.0 and worst["velocity"] <= 1.0 and worst["acceleration"] <= 1.0, worst
+        return super().execute(trajectory)
+
+
+#: The acceleration limits of the case being run (the plant is not told them).
+GUARD: dict = {}
+
+
+@pytest.fixture(scope="module")
+def registry():
+    plugin = types.ModuleType("guard_test_plugin")
+    plugin.register_plants = hookimpl(lambda register: register("guarded", GuardedPlant))
+    reg = Registry.from_entry_points(autoload=False)
+    reg.add_plugin(plugin, "guard-test")
+    return reg
+
+
+def _run(registry, tmp_path, **fields):
+    from topto.pipeline import resolve_limits
+    from topto.robot import load_robot
+
+    config = PlanConfig(plant="guarded", mismatch="default", out=str(tmp_path), **fields)
+    GUARD["acceleration"] = resolve_limits(load_robot(config.robot), config.velocity, config.acceleration,
+                                           config.torque)["acceleration"]
+    RECEIVED.clear()
+    try:
+        plan(config, registry=registry)
+    except ToptoError:
+        pass                         # a refusal or a loop that gave up: nothing unsafe was sent either way
+    return list(RECEIVED)
+
+
+@pytest.mark.parametrize("path, learner, extra", [
+    ("line", "topto-sarsa", {"baselines": ["ni", "toppra"]}),
+    ("cosine", "topto-sarsa", {"verify": 2}),
+    ("cosine", "sarsa", {"grid": (80, 100)}),
+    (IIWA_PATH, "dp", {"robot": "iiwa"}),
+])
+def test_every_trajectory_a_plant_receives_is_within_the_kinematic_limits(registry, tmp_path, path, learner,
+                                                                           extra):
+    fields = {"path": path, "learner": learner, **extra}
+    received = _run(registry, tmp_path, **fields)
+    assert received, "the plant was never run"
+    # The learnt trajectories ride the limits: the check is tight, not vacuous.
+    assert max(max(r["velocity"], r["acceleration"]) for r in received) > 0.9
+
+
+@settings(max_examples=25, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(velocity=st.floats(0.05, 3.0), acceleration=st.floats(0.05, 3.0), n=st.integers(12, 60),
+       m=st.integers(12, 60), learner=st.sampled_from(["dp", "topto-sarsa"]),
+       path=st.sampled_from(["line", "cosine"]))
+def test_random_limits_and_grids_never_send_anything_over_a_limit(registry, tmp_path_factory, velocity,
+                                                                   acceleration, n, m, learner, path):
+    """Limits scaled from the defaults and coarse grids, where sampling between grid
+    columns is most likely to cross a limit."""
+    from topto.pipeline import resolve_limits
+    from topto.robot import load_robot
+
+    limits = resolve_limits(load_robot("topto6"))
+    received = _run(registry, tmp_path_factory.mktemp("case"), path=path, learner=learner, grid=(n, m),
+         velocity=list(limits["velocity"] * velocity), acceleration=list(limits["acceleration"] * acceleration),
+         max_interactions=3)
+    # The learnt trajectories are within the limits by construction, so the gate never had to refuse.
+    assert received
