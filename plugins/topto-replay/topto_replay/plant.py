@@ -26,9 +26,10 @@ Files, in ``<run directory>/replay/run-<k>/`` (k = 000 is step 1's trajectory):
     another name and rename it when complete (a plant that waits reads it once its
     size stops changing).
 
-A rerun (``--resume``) writes each trajectory again and refuses to go on if it
-differs from the one already handed out: the log on disk would then not belong
-to it.
+``--resume`` continues from the last run whose log was read (topto's durable runs;
+the plant is told where with :meth:`ReplayPlant.continue_after`). A trajectory is
+written again only for a run not yet answered, and topto refuses to go on if it
+differs from the one already handed out: the log on disk would then not belong to it.
 """
 
 from __future__ import annotations
