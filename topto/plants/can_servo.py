@@ -519,6 +519,12 @@ class CanServoPlant(Plant):
             info["simulator"] = self._sim.plant.describe()
         return info
 
+    def continue_after(self, runs: int) -> None:
+        """The in-process simulator draws each run's sensor noise from (seed, run number);
+        a real bus has nothing to continue."""
+        if self._sim is not None:
+            self._sim.runs_before = int(runs)
+
     def close(self) -> None:
         self._closed = True
         if self._sim is not None:

@@ -169,6 +169,8 @@ class DriveSet:
         self.history = None                 # last four targets [rad], (4, dof)
         self.enabled_syncs = 0
         self.enables = 0                    # times the drives were enabled (runs)
+        self.seed = seed
+        self.runs_before = 0                # runs of earlier sessions (a resumed plan)
         self.rng = np.random.default_rng(seed)
         self.true_torque = []               # (t, tau) at each SYNC in motion, for tests
         self._stop = threading.Event()
@@ -319,6 +321,8 @@ class DriveSet:
             self.plant.start_servo(self.q)
         self.enabled_syncs = 0
         self.enables += 1
+        # One noise stream per run, as the other simulated plants: a resumed session goes on.
+        self.rng = np.random.default_rng([self.seed, self.runs_before + self.enables - 1])
 
     def _refuses_enable(self, node: _Node) -> bool:
         return any(f.kind == "no-enable" and f.node == node.id and self.enables >= f.after for f in self.faults)
