@@ -112,9 +112,12 @@ def reproduce(out: str = os.path.join("runs", "reproduce"), seed: int = 0, regis
     for case in ("line", "cosine"):
         say(f"reproducing the {case} case")
         t0 = time.perf_counter()
+        folder = os.path.join(out, case)
+        # Run again over an earlier reproduction: its runs are read back (the same seed gives
+        # the same runs), never mixed with new ones; the baselines run again.
         result = plan(PlanConfig(path=case, plant="mujoco", mismatch="default", seed=seed,
-                                 baselines=["ni", "toppra", "oracle"], out=os.path.join(out, case)),
-                      registry=registry, stage=stage)
+                                 baselines=["ni", "toppra", "oracle"], out=folder),
+                      registry=registry, stage=stage, resume=os.path.isfile(os.path.join(folder, "plan.json")))
         draw_figures(result.run_dir)
         results[case] = (result.summary, time.perf_counter() - t0)
     report = _report(results)
@@ -156,7 +159,8 @@ def _report(results: dict) -> str:
     for case, (summary, wall) in results.items():
         baselines = summary.get("baselines", {})
         lines += [f"## {case}", "",
-                  f"Run directory `{case}/` ({wall:.1f} s wall). Step 1: T = {summary['step1']['T']:.4f} s in "
+                  f"Run directory `{case}/` ({wall:.1f} s wall"
+                  f"{', its runs read back from an earlier session' if summary.get('resumed') else ''}). Step 1: T = {summary['step1']['T']:.4f} s in "
                   f"{summary['step1']['episodes']} episodes ({summary['step1']['status']}); final: "
                   f"{summary['final']['status']}, T = {summary['final']['T']:.4f} s after "
                   f"{summary['final']['interactions']} runs.", "",
