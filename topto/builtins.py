@@ -29,6 +29,8 @@ def register_paths(register):
 def register_learners(register):
     register("topto-sarsa", "topto.learners.topto_sarsa:ToptoSarsaLearner",
              summary="TOPTO-SARSA, paper Algorithm 3 (faithful)")
+    register("topto-sarsa-plus", "topto.learners.topto_sarsa_plus:ToptoSarsaPlusLearner",
+             summary="TOPTO-SARSA with exact dead-end backups: the grid optimum (fine grids) in ~1 ms")
     register("sarsa", "topto.learners.sarsa:SarsaLearner", summary="classical SARSA, paper Algorithm 2")
     register("dp", "topto.learners.dp:DPLearner", summary="exact grid optimum (backward pass)")
 

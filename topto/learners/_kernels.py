@@ -493,6 +493,63 @@ def run_episodes(offsets, blk, feasible, sd, ds, params, mode, backprop, stall_g
     return event
 
 
+# ---------------------------------------------------------------------------
+# topto-sarsa-plus: greedy highest pseudo-velocity with exact dead-end backups
+# ---------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def greedy_viable(lo, hi, feasible, top, dead, path):
+    """Walk from (0, 0) taking the highest action whose next state is not a proven dead end.
+
+    ``top[i, j]`` is the highest action of (i, j) that may still be taken (the actions
+    above it have a negative Q); ``dead[i, j]`` marks states with no action left. Both
+    are updated in place and only ever decrease, so a later call on a problem with
+    fewer feasible states goes on from them. A state left with no action is a failed
+    episode: it becomes dead, which takes the action into it from its predecessor, and
+    the walk goes on from that predecessor — the steps before it would be repeated
+    exactly. Each action is crossed out at most once in all calls together.
+
+    Velocity index 0 is an action only into the last column, whose only goal is (N−1, 0).
+    Returns ``(found, reach, failures)``: when found, ``path`` holds the velocity index
+    at each column; else ``reach`` is the last column reachable from (0, 0) (the walk
+    has visited every reachable state before (0, 0) dies; −1 if it is infeasible).
+    ``failures`` is the number of dead ends found.
+    """
+    n, m = feasible.shape
+    failures = 0
+    deepest = 0
+    if not feasible[0, 0]:
+        return False, -1, failures
+    if dead[0, 0]:
+        return False, 0, failures
+    i = 0
+    j = 0
+    path[0] = 0
+    while i < n - 1:
+        last = i + 1 == n - 1
+        t = top[i, j]
+        a = lo[i, j] if last else max(lo[i, j], 1)
+        while t >= a:
+            if feasible[i + 1, t] and not dead[i + 1, t] and (not last or t == 0):
+                break
+            t -= 1
+        top[i, j] = t
+        if t < a:
+            dead[i, j] = True
+            failures += 1
+            if i == 0:
+                return False, deepest, failures
+            i -= 1
+            j = path[i]
+            continue
+        i += 1
+        j = t
+        path[i] = j
+        deepest = max(deepest, i)
+    return True, n - 1, failures
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel on a tiny problem.
 
@@ -508,6 +565,7 @@ def warm_up() -> None:
     feasible = np.ones((n, m), np.bool_)
     sd = np.linspace(0.0, 1.0, m)
     dp_solve(lo, hi, feasible, sd, 1.0 / 3)
+    greedy_viable(lo, hi, feasible, hi.copy(), np.zeros((n, m), np.bool_), np.zeros(n, np.int32))
     offsets, blk = make_blocks(lo, hi)
     set_feasible(offsets, blk, feasible)
     q_values(offsets, blk, 0, 0)
