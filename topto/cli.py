@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import json
 import os
+import signal
 import sys
 from typing import List, Optional
 
@@ -266,6 +267,8 @@ def compare(
     from .problem import parse_grid
 
     names = [n.strip() for n in learners.split(",") if n.strip()]
+    if not names:
+        raise ConfigError(f"--learners needs at least one learner name, got '{learners}'")
     result = run_compare(path, names, seeds, robot, parse_grid(grid) if grid else None, episodes, out_dir)
     table = Table(title=f"{path}: step 1 over {seeds} seeds (grid optimum T = {result['T_dp']:.4f} s)")
     for col in ("learner", "seed", "T [s]", "T / T_dp", "status", "episodes", "first success", "wall"):
@@ -296,9 +299,17 @@ def reproduce(
 @reports_errors
 def report(run_dir: str = typer.Argument(..., help="A run directory of topto plan.")):
     """Draw the figures of a run directory again (phase plane, torques, convergence, interactions)."""
+    from .errors import first_line
     from .figures import draw_figures
 
-    for file in draw_figures(run_dir):
+    try:
+        files = draw_figures(run_dir)
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError) as exc:
+        # A run directory holds topto's own files; one cut short or edited by hand (summary.json
+        # not JSON, a key or a column missing) is answered in one line, not from deep in the drawing.
+        raise ConfigError(f"cannot draw the figures of {run_dir}: a file of the run directory is damaged "
+                          f"({type(exc).__name__}: {first_line(exc)})") from None
+    for file in files:
         out.print(file, markup=False)
 
 
@@ -323,6 +334,10 @@ def plugins(as_json: bool = typer.Option(False, "--json", help="Print as JSON.")
     out.print(table)
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main() -> None:
     """Console-script entry point: plugins may add commands first.
 
@@ -334,6 +349,8 @@ def main() -> None:
     except ImportError:  # pragma: no cover
         from click.exceptions import NoArgsIsHelpError, UsageError
 
+    # `kill PID` (a job scheduler, systemd) stops a run as cleanly as Ctrl-C does.
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         from .plugins import get_registry
 

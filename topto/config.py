@@ -33,7 +33,7 @@ import tomllib
 
 from .errors import ConfigError, read_text
 
-__all__ = ["load_config", "CONFIG_KEYS"]
+__all__ = ["load_config", "check_plan_fields", "CONFIG_KEYS"]
 
 #: Scalar keys and their expected types.
 CONFIG_KEYS = {
@@ -87,3 +87,61 @@ def load_config(file: str) -> dict:
             value = parse_grid(value if isinstance(value, str) else "x".join(str(v) for v in value))
         out[key] = value
     return out
+
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _integer(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _profile(value) -> bool:
+    from .mismatch import MismatchProfile     # recorded as a table, or already read back
+
+    return isinstance(value, (dict, MismatchProfile))
+
+
+#: What each kind of value named in PLAN_FIELDS accepts.
+_KINDS = {
+    "null": lambda v: v is None,
+    "a name": lambda v: isinstance(v, str),
+    "an integer": _integer,
+    "a number": _number,
+    "two integers": lambda v: isinstance(v, (list, tuple)) and len(v) == 2 and all(map(_integer, v)),
+    "a list of numbers": lambda v: isinstance(v, (list, tuple)) and all(map(_number, v)),
+    "a list of names": lambda v: isinstance(v, (list, tuple)) and all(isinstance(x, str) for x in v),
+    "a table": lambda v: isinstance(v, dict) and all(isinstance(k, str) for k in v),
+    "a profile": _profile,
+}
+#: The kinds of value each ``PlanConfig`` field may hold (the values are checked by ``plan()``).
+PLAN_FIELDS = {
+    **dict.fromkeys(("robot", "path", "plant", "learner", "constraints", "marking"), ("a name",)),
+    "out": ("a name", "null"), "mismatch": ("a name", "a profile", "null"),
+    "grid": ("two integers", "null"), "episodes": ("an integer", "null"),
+    **dict.fromkeys(("seed", "max_interactions", "verify", "torque_filter"), ("an integer",)),
+    **dict.fromkeys(("control_period", "torque_margin"), ("a number",)),
+    **dict.fromkeys(("velocity", "acceleration", "torque"), ("a list of numbers", "null")),
+    **dict.fromkeys(("learner_options", "plant_options"), ("a table",)),
+    "baselines": ("a list of names",),
+}
+
+
+def check_plan_fields(fields: dict, where: str) -> None:
+    """Refuse ``PlanConfig`` keyword arguments of the wrong kind, in one line.
+
+    For a configuration read from a file topto wrote (``plan.json``, ``--resume``) that
+    may have been edited by hand: a field of the wrong JSON type would otherwise fail
+    deep inside ``plan()``. Unknown fields are left to the caller.
+
+    Raises:
+        ConfigError: ``where: 'field' must be …, got …``.
+    """
+    for key, value in fields.items():
+        kinds = PLAN_FIELDS.get(key)
+        if kinds is not None and not any(_KINDS[kind](value) for kind in kinds):
+            shown = repr(value)
+            shown = shown if len(shown) <= 40 else shown[:37] + "..."
+            raise ConfigError(f"{where}: '{key}' must be {' or '.join(kinds)}, got {shown}")

@@ -32,13 +32,16 @@ class UnknownNameError(ToptoError, KeyError):
     """A plugin name (plant, path, learner, robot, ...) that is not registered.
 
     It is also a ``KeyError`` so that registry look-ups behave like mappings.
+    ``note`` is added at the end (e.g. the plugins that failed to load, one of
+    which may have been meant to register the name).
     """
 
-    def __init__(self, kind: str, name: str, known: list[str]):
+    def __init__(self, kind: str, name: str, known: list[str], note: str = ""):
         self.kind, self.name, self.known = kind, name, sorted(known)
         close = difflib.get_close_matches(name, self.known, n=1)
         hint = f"; did you mean '{close[0]}'?" if close else ""
-        super().__init__(f"unknown {kind} '{name}'{hint} (known: {', '.join(self.known) or 'none'})")
+        note = f"; {note}" if note else ""
+        super().__init__(f"unknown {kind} '{name}'{hint} (known: {', '.join(self.known) or 'none'}){note}")
 
     def __str__(self) -> str:  # KeyError would quote the message
         return self.args[0]
@@ -109,6 +112,9 @@ def first_line(exc: BaseException) -> str:
 def read_text(path: str, what: str, error: type[ToptoError]) -> str:
     """The UTF-8 text of a user's file; ``error`` (one line) if missing or unreadable.
 
+    A leading byte-order mark (Windows editors, spreadsheets) is dropped: invisible to
+    the user, it would otherwise make TOML, JSON and CSV headers fail at "line 1, column 1".
+
     Args:
         path: The file.
         what: What the file is, for the message (e.g. ``"path file"``).
@@ -120,6 +126,6 @@ def read_text(path: str, what: str, error: type[ToptoError]) -> str:
         raise error(f"{what} not found: {path}")
     try:
         with open(path, encoding="utf-8") as fh:
-            return fh.read()
+            return fh.read().removeprefix("\ufeff")
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"cannot read {what} {path}: {exc}") from None

@@ -298,6 +298,10 @@ def resume_config(run_dir: str) -> PlanConfig:
     known = {f.name for f in dataclasses.fields(PlanConfig)}
     if set(fields) - known:
         raise ConfigError(f"--resume {run_dir}: unknown keys {sorted(set(fields) - known)} in {PLAN_FILE}")
+    from .config import check_plan_fields
+
+    # plan.json may have been edited by hand: a field of the wrong kind is one line here.
+    check_plan_fields(fields, f"--resume {run_dir}: {PLAN_FILE}")
     if fields.get("grid") is not None:
         fields["grid"] = tuple(fields["grid"])
     if isinstance(fields.get("mismatch"), dict):

@@ -173,7 +173,18 @@ class Registry:
         try:
             return self.entries[kind][name]
         except KeyError:
-            raise UnknownNameError(kind, name, self.names(kind)) from None
+            raise UnknownNameError(kind, name, self.names(kind), self._failed_note(name)) from None
+
+    def _failed_note(self, name: str) -> str:
+        """The plugins that failed to load, for an unknown name: a broken plugin registers
+        nothing, so the name the user typed may be one of its (one line)."""
+        failed = {p.name: p.error for p in self.plugins.values() if p.error and not p.registers}
+        if not failed:
+            return ""
+        if name in failed:  # the plugin is named like what it registers (q-learning, replay, …)
+            failed = {name: failed[name]}
+        which = "; ".join(f"plugin {plugin} failed to load: {error}" for plugin, error in sorted(failed.items()))
+        return f"{which} (see topto plugins)"
 
     def get(self, kind: str, name: str) -> Any:
         """The object registered as ``name`` (a factory, or a RobotSpec)."""

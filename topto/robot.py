@@ -64,6 +64,7 @@ class Robot:
         if model.nq != model.nv:
             raise RobotError(f"{urdf_path}: only revolute/prismatic joints are supported "
                              f"(nq={model.nq}, nv={model.nv})")
+        _check_model(pin, model, urdf_path)
         armature = np.zeros(model.nv)
         if spec is not None and spec.armature is not None:
             armature = np.asarray(spec.armature, dtype=float)
@@ -172,6 +173,29 @@ def _check_xml(text: str, path: str) -> None:
         raise RobotError(f"cannot parse URDF {path}: malformed XML ({exc})") from None
     if root.tag != "robot":
         raise RobotError(f"cannot parse URDF {path}: the root element is <{root.tag}>, not <robot>")
+
+
+def _check_model(pin, model, path: str) -> None:
+    """One-line RobotError for URDF values no arm has, which Pinocchio loads as they are and
+    which would otherwise fail far from their cause (a traceback from a plant, or every
+    waypoint "outside its limits"): a negative mass or inertia, a lower position limit
+    above the upper one, a joint axis of zero length. Every joint here has one dof."""
+    for k in range(1, model.njoints):
+        body = model.inertias[k]
+        eig = np.linalg.eigvalsh(np.asarray(body.inertia))
+        if not (np.isfinite(body.mass) and body.mass >= 0 and np.all(np.isfinite(eig))
+                and eig.min() >= -1e-12 * max(1.0, np.abs(eig).max())):
+            raise RobotError(f"{path}: the child link of joint {model.names[k]} (with the links fixed to it) "
+                             f"has mass {body.mass:g} kg and principal inertias "
+                             f"{', '.join(f'{v:.3g}' for v in eig)} kg·m²; a mass or inertia cannot be negative")
+    lower, upper = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
+    if np.any(lower > upper):
+        j = int(np.argmax(lower > upper))
+        raise RobotError(f"{path}: joint {model.names[j + 1]} has its lower position limit {lower[j]:g} "
+                         f"above its upper one {upper[j]:g}")
+    moves = np.linalg.norm(pin.computeJointJacobians(model, model.createData(), pin.neutral(model)), axis=0)
+    if np.any(moves == 0):
+        raise RobotError(f"{path}: joint {model.names[int(np.argmin(moves)) + 1]} moves nothing (its axis is zero)")
 
 
 def load_robot(name_or_path: str, registry=None) -> Robot:

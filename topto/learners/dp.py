@@ -26,6 +26,12 @@ def unreachable_message(problem: PhaseProblem, reach: int) -> str:
         return "no trajectory: the start state (0, 0) is infeasible"
     if reach == 0:
         g = problem.grid
+        lo, hi = max(int(problem.actions.lo[0, 0]), 1), int(problem.actions.hi[0, 0])
+        if lo <= hi:
+            marked = int(problem.marked[1, lo:hi + 1].sum())
+            why = f"{marked} of them marked from measurements" if marked else "above the MVC"
+            return (f"no trajectory: every state the start (0, 0) can move to (column 1, ṡ rows {lo}–{hi}) "
+                    f"is infeasible ({why})")
         return (f"no trajectory: no action leaves the start state (0, 0) — the smallest velocity "
                 f"step ṡ = {g.sd[1]:.4g} 1/s within Δs = {g.ds:.3g} is too steep for the limits; "
                 f"use more ṡ rows (M) or fewer columns (N) in --grid")

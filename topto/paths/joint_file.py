@@ -80,6 +80,8 @@ def _parse_csv(text: str, file: str):
             values.append([float(c) for c in row])
         except ValueError:
             raise PathError(f"{file}: line {k} has a value that is not a number") from None
+        if not all(np.isfinite(values[-1])):      # as the JSON reader: finite numbers only
+            raise PathError(f"{file}: line {k} has a NaN or infinite value")
     q = np.array(values, dtype=float).reshape(len(values), width)
     s = None
     if header and "s" in header:
@@ -120,8 +122,15 @@ def joint_path(robot, file: str | None = None, degree: int = 5) -> SplinePath:
             raise PathError(f"{label}: {len(names)} joint columns, robot {robot.name} has {robot.dof} joints")
     if q.shape[1] != robot.dof:
         raise PathError(f"{label}: waypoints have {q.shape[1]} joints, robot {robot.name} has {robot.dof}")
+    bad = (q < robot.position_lower - 1e-9) | (q > robot.position_upper + 1e-9)
+    if np.any(bad):
+        k, j = np.argwhere(bad)[0]
+        raise PathError(f"{label}: waypoint {k + 1} puts joint {robot.joint_names[j]} at "
+                        f"{q[k, j]:.4g} rad, outside its limits "
+                        f"[{robot.position_lower[j]:.4f}, {robot.position_upper[j]:.4f}]")
     if s is None:
-        chord = np.linalg.norm(np.diff(q, axis=0), axis=1)
+        with np.errstate(all="ignore"):     # huge values overflow to inf: refused below, no warning
+            chord = np.linalg.norm(np.diff(q, axis=0), axis=1)
         if np.any(chord <= 0):
             k = int(np.argmax(chord <= 0))
             raise PathError(f"{label}: waypoints {k + 1} and {k + 2} are identical")
@@ -137,11 +146,6 @@ def joint_path(robot, file: str | None = None, degree: int = 5) -> SplinePath:
         s = (s - s[0]) / (s[-1] - s[0])
     if not np.all(np.isfinite(s)):
         raise PathError(f"{label}: the s values span more than floating point can hold")
-    bad = (q < robot.position_lower - 1e-9) | (q > robot.position_upper + 1e-9)
-    if np.any(bad):
-        k, j = np.argwhere(bad)[0]
-        raise PathError(f"{label}: waypoint {k + 1} puts joint {robot.joint_names[j]} at "
-                        f"{q[k, j]:.3f} rad, outside its limits")
     path = SplinePath(s, q, robot.joint_names, name="joint", degree=min(degree, 3) if q.shape[0] < 6 else degree)
     check_within_limits(path, robot, label)
     path.source = os.path.abspath(file)

@@ -43,6 +43,8 @@ def register(cli) -> None:
 
         if host not in LOOPBACK:
             raise ConfigError(f"servo-sim serves loopback only (127.0.0.1 or ::1), not {host}")
+        if not 0 <= port <= 65535:
+            raise ConfigError(f"servo-sim: --port must be a TCP port in [0, 65535], got {port}")
         arm = load_robot(robot)
         limits = resolve_limits(arm, torque=parse_floats(torque_limit, "--torque-limit"))
         ids = _node_ids(node_ids, arm.dof)
