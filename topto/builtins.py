@@ -45,6 +45,10 @@ def register_constraints(register):
 def register_markings(register):
     register("paper", "topto.marking:PaperMarking",
              summary="mark the state of every grid segment with a sample over a torque limit")
+    register("column", "topto.marking:ColumnMarking",
+             summary="the paper's state and every faster state of its column")
+    register("scaled", "topto.marking:ScaledMarking",
+             summary="cap each violating column at ṡ/√(|τ|/τmax): velocity torques scale with ṡ²")
 
 
 @hookimpl

@@ -20,7 +20,7 @@ from .measurement import Measurement
 from .problem import PhaseProblem
 from .trajectory import Trajectory
 
-__all__ = ["Violations", "find_violations", "MarkingStrategy", "PaperMarking"]
+__all__ = ["Violations", "find_violations", "MarkingStrategy", "PaperMarking", "ColumnMarking", "ScaledMarking"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,3 +129,71 @@ class PaperMarking(MarkingStrategy):
 
     def mark(self, problem, path, violations):
         return segment_states(problem, path, violations.segments)
+
+
+def _violating_columns(problem: PhaseProblem, violations: Violations) -> tuple[np.ndarray, np.ndarray]:
+    """``(columns, ratio)``: each column whose segment has a sample over a limit (segment 0's
+    is column 1: (0, 0) cannot be excluded), and the segment's peak |τ| / τ_limit there."""
+    over = violations.over
+    segments = violations.segment[over]
+    peaks = violations.ratio[over].max(axis=1)
+    columns = np.where(segments == 0, 1, segments)
+    unique = np.unique(columns)
+    ratio = np.zeros(problem.grid.n)
+    np.maximum.at(ratio, columns, peaks)
+    return unique, ratio[unique]
+
+
+class ColumnMarking(MarkingStrategy):
+    """Mark the state of each violating segment and every faster state of its column.
+
+    A learner that, like TOPTO-SARSA, takes the highest pseudo-velocity it may would
+    otherwise try the state just above the one marked, which is as likely to be over:
+    this caps the column at the velocity that was measured over a limit.
+    """
+
+    name = "column"
+
+    def mark(self, problem, path, violations):
+        marks = np.zeros(problem.grid.shape, dtype=bool)
+        columns, _ = _violating_columns(problem, violations)
+        rows = np.arange(problem.grid.m)
+        for i in columns:
+            marks[i] = rows >= path[i]
+        return marks
+
+
+class ScaledMarking(MarkingStrategy):
+    """Cap each violating column's velocity where the measured excess says it must drop.
+
+    Along a fixed path, scaling a time law's velocity by k scales s̈ and the velocity-
+    dependent torques by k² (q̈ = q′ s̈ + q″ ṡ²), so a segment measured at r = |τ|/τ_limit > 1
+    needs about k = 1/√r if those torques dominate: every state of the column faster than
+    ``ṡ / √r`` is marked (the state run, at least). Torques that do not scale (gravity,
+    Coulomb friction) make the true cap lower, which the next runs then find; the cap never
+    marks a state slower than the one measured over by more than that factor.
+
+    Args:
+        power: Exponent of the excess, 0.5 by the ṡ² argument (0: ``column``).
+    """
+
+    name = "scaled"
+
+    def __init__(self, power: float = 0.5):
+        if isinstance(power, bool) or not isinstance(power, (int, float)) or not 0.0 <= power <= 2.0:
+            from .errors import ConfigError
+
+            raise ConfigError(f"marking scaled: power must be a number in [0, 2], got {power!r}")
+        self.power = float(power)
+
+    def params(self) -> dict:
+        return {"power": self.power}
+
+    def mark(self, problem, path, violations):
+        marks = np.zeros(problem.grid.shape, dtype=bool)
+        columns, ratio = _violating_columns(problem, violations)
+        sd = problem.grid.sd
+        for i, r in zip(columns, ratio):
+            cap = sd[path[i]] / max(r, 1.0) ** self.power
+            marks[i] = (sd > cap) | (np.arange(sd.size) >= path[i])
+        return marks
