@@ -252,7 +252,7 @@ def test_marking_that_closes_every_way_says_where_the_reachable_set_ends(tmp_pat
     """Torque limits the line cannot keep at any speed on this grid: step 2 marks state after
     state until relearning finds no trajectory, and says after which run and where."""
     result = runner.invoke(app, ["plan", "--torque-limit", "60,60,30,8,6.5,6.5", "--grid", "60x40",
-                                 "--learner", "dp", "--no-figures", "--max-interactions", "100",
+                                 "--learner", "dp", "--marking", "paper", "--no-figures", "--max-interactions", "100",
                                  "--out", str(tmp_path)])
     _one_line_error(result, ["relearning after run", "the reachable set ends at column", "(s = "])
 

@@ -153,7 +153,7 @@ def test_topto_plan_can_servo_line_ends_violation_free(tmp_path):
     summary = json.load(open(tmp_path / "summary.json"))
     final = summary["final"]
     assert final["status"] == "violation-free" and final["violations"] == 0
-    assert summary["interactions"][0]["violations"] > 0 and summary["learner"] == "topto-sarsa"
+    assert summary["interactions"][0]["violations"] > 0 and summary["learner"] == "topto-sarsa-plus"
     assert summary["plant_info"]["bus_load"] == pytest.approx(0.7775)
     assert all(r["samples"] >= r["T"] / 2e-3 for r in summary["interactions"])     # every 2 ms cycle
 

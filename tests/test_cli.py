@@ -134,12 +134,13 @@ def test_bad_limits_and_grids(tmp_path):
     _one_line_error(_plan("--grid", "350by500"), "NxM")
     _one_line_error(_plan("--learner-opt", "alpha"), "KEY=VALUE")
     _one_line_error(_plan("--learner-opt", "alpa=0.3"), "no option alpa")
+    _one_line_error(_plan("--learner", "topto-sarsa", "--learner-opt", "alpa=0.3"), "no option alpa")
     _one_line_error(_plan("--robot", "iiwa", "--torque-limit", "1,2,3,4,5,6"), "7 joints")
 
 
 @pytest.mark.parametrize("args, fragment", [
-    (["--learner-opt", "alpha=abc"], "alpha must be a number"),
-    (["--learner-opt", "stall_guard=no"], "stall_guard must be true or false"),
+    (["--learner", "topto-sarsa", "--learner-opt", "alpha=abc"], "alpha must be a number"),
+    (["--learner", "topto-sarsa", "--learner-opt", "stall_guard=no"], "stall_guard must be true or false"),
     (["--plant", "mujoco", "--plant-opt", "substeps=abc"], "substeps must be an integer"),
     (["--plant", "mujoco", "--plant-opt", "tracking=perfect"], "tracking must be one of closed-loop, ideal"),
     (["--plant-opt", "mismatch=none"], "'mismatch' is not a plant option: use --mismatch"),
@@ -171,7 +172,11 @@ def test_bad_urdf_files_are_one_line(tmp_path):
 
 
 def test_episode_cap_is_an_error_not_silent(tmp_path):
-    _one_line_error(_plan("--episodes", "20", "--out", str(tmp_path / "cap")), "no successful episode in 20")
+    _one_line_error(_plan("--learner", "topto-sarsa", "--episodes", "20", "--out", str(tmp_path / "cap")),
+                    "no successful episode in 20")
+    # A learner without an episode cap says so rather than ignoring the option.
+    _one_line_error(_plan("--episodes", "20", "--out", str(tmp_path / "plus")),
+                    "learner 'topto-sarsa-plus' has no episode cap")
 
 
 def test_an_over_limit_trajectory_is_never_sent_to_the_plant(tmp_path):
@@ -311,7 +316,7 @@ def test_headline_command_runs_both_steps(tmp_path):
     assert len(runs) == summary["final"]["interactions"] >= 2
     assert "0 samples over a limit" in runs[-1] and "samples over a limit" in runs[0]
     assert "final: status" in result.stdout and "violation-free" in result.stdout
-    assert summary["mismatch"]["name"] == "default" and summary["learner"] == "topto-sarsa"
+    assert summary["mismatch"]["name"] == "default" and summary["learner"] == "topto-sarsa-plus"
 
 
 def test_step2_with_json_keeps_stdout_for_the_json(tmp_path):

@@ -26,8 +26,9 @@ from topto.errors import ConfigError
 from topto.pipeline import PlanConfig, plan, resume_config
 
 # cosine, friction only, 100×120: 33 runs to a violation-free, verified trajectory in ~2 s.
+# topto-sarsa (the paper's) keeps the largest learner state to commit; marking as the paper does.
 CONFIG = dict(path="cosine", plant="pinocchio", mismatch="friction", grid=(100, 120), verify=1,
-              max_interactions=60)
+              max_interactions=60, learner="topto-sarsa", marking="paper")
 #: Wall-clock figures, different on every run by nature.
 TIMINGS = {"learn_s", "plant_s", "relearn_s"}
 FILES = ("record.json", RUN_FILE, "learned.ckpt", "trajectory.csv", "measurement.csv", "marked.csv")
@@ -174,6 +175,7 @@ def _wait_for(folder: str, proc, timeout: float = 60.0) -> None:
 def test_the_topto_command_killed_or_interrupted_mid_loop_resumes_to_the_same_result(tmp_path, reference, sig):
     out = str(tmp_path / "run")
     args = ["plan", "--path", "cosine", "--plant", "pinocchio", "--mismatch", "friction", "--grid", "100x120",
+            "--learner", "topto-sarsa", "--marking", "paper",
             "--verify", "1", "--max-interactions", "60", "--no-figures", "--out", out]
     proc = _topto(*args)
     _wait_for(os.path.join(out, "interactions", "003"), proc)

@@ -8,7 +8,7 @@ import pytest
 
 from topto.errors import ConfigError
 from topto.learners.dp import DPLearner
-from topto.marking import ColumnMarking, PaperMarking, ScaledMarking, find_violations
+from topto.marking import ColumnMarking, PaperMarking, ScaledMarking, TransitionMarking, find_violations
 from topto.measurement import Measurement
 from topto.pipeline import PlanConfig, plan
 
@@ -41,12 +41,27 @@ def test_paper_column_and_scaled_mark_the_state_the_column_above_and_the_excess(
     assert ScaledMarking(power=0).mark(line_problem, path, v)[100].sum() == column[100].sum()
 
 
+def test_transition_marks_an_accelerating_segments_end_and_a_braking_segments_start(line_problem, line_path):
+    result = DPLearner().learn(line_problem)
+    path = result.path
+    traj = result.trajectory(line_problem, line_path)
+    up = int(np.flatnonzero(np.diff(path[:-1]) > 0)[5])          # a segment that accelerates
+    down = int(np.flatnonzero(np.diff(path) < 0)[-5])           # one that brakes
+    t = np.arange(0.0, traj.duration, 1e-3)
+    tau = np.zeros((t.size, 6))
+    for segment in (up, down):
+        tau[np.flatnonzero(traj.segment_at(t) == segment)[0], 1] = 11.0
+    v = find_violations(traj, Measurement(t=t, q=np.zeros((t.size, 6)), tau=tau), np.full(6, 10.0))
+    marks = TransitionMarking().mark(line_problem, path, v)
+    assert sorted(zip(*np.nonzero(marks))) == sorted([(up + 1, path[up + 1]), (down, path[down])])
+
+
 def test_a_bad_scaled_power_is_refused():
     with pytest.raises(ConfigError, match="power must be a number in"):
         ScaledMarking(power=-1)
 
 
-@pytest.mark.parametrize("marking", ["column", "scaled"])
+@pytest.mark.parametrize("marking", ["column", "scaled", "transition"])
 @pytest.mark.parametrize("learner", ["topto-sarsa", "topto-sarsa-plus"])
 def test_every_strategy_ends_violation_free_on_a_plant(tmp_path, marking, learner):
     # Joint 2 at 101 N·m gives the Pinocchio plant's line work (several runs with the paper's rule).

@@ -225,7 +225,7 @@ def test_verify_repeats_the_clean_trajectory_and_ends_only_when_all_are_clean(tm
 def test_a_verification_run_over_a_limit_sends_the_loop_back_to_marking(tmp_path):
     """The Pinocchio plant's sensor noise (0.5%) makes runs at the joint-2 limit clean or not by
     chance: with --verify 5 a dirty verification marks and relearns, and the end is 6 clean in a row."""
-    result = plan(PlanConfig(path="line", plant="pinocchio", learner="dp", out=str(tmp_path),
+    result = plan(PlanConfig(path="line", plant="pinocchio", learner="dp", marking="paper", out=str(tmp_path),
                              torque=LOOP_TORQUE["pinocchio"], max_interactions=200, verify=5))
     runs = result.summary["interactions"]
     assert result.summary["final"]["status"] == "violation-free"

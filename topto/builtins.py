@@ -47,6 +47,8 @@ def register_markings(register):
              summary="mark the state of every grid segment with a sample over a torque limit")
     register("column", "topto.marking:ColumnMarking",
              summary="the paper's state and every faster state of its column")
+    register("transition", "topto.marking:TransitionMarking",
+             summary="an accelerating segment's end state, else its start: the transition gets gentler")
     register("scaled", "topto.marking:ScaledMarking",
              summary="cap each violating column at ṡ/√(|τ|/τmax): velocity torques scale with ṡ²")
 

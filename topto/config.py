@@ -5,7 +5,7 @@ and plugin options as tables::
 
     robot = "topto6"
     path = "cosine"             # or a waypoint file: "cell/pick.csv"
-    learner = "topto-sarsa"
+    learner = "topto-sarsa-plus"
     grid = "550x500"            # or [550, 500]
     seed = 3
     episodes = 300000

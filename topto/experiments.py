@@ -115,7 +115,9 @@ def reproduce(out: str = os.path.join("runs", "reproduce"), seed: int = 0, regis
         folder = os.path.join(out, case)
         # Run again over an earlier reproduction: its runs are read back (the same seed gives
         # the same runs), never mixed with new ones; the baselines run again.
+        # The paper's own algorithm and marking rule: this is a reproduction.
         result = plan(PlanConfig(path=case, plant="mujoco", mismatch="default", seed=seed,
+                                 learner="topto-sarsa", marking="paper",
                                  baselines=["ni", "toppra", "oracle"], out=folder),
                       registry=registry, stage=stage, resume=os.path.isfile(os.path.join(folder, "plan.json")))
         draw_figures(result.run_dir)

@@ -20,7 +20,8 @@ from .measurement import Measurement
 from .problem import PhaseProblem
 from .trajectory import Trajectory
 
-__all__ = ["Violations", "find_violations", "MarkingStrategy", "PaperMarking", "ColumnMarking", "ScaledMarking"]
+__all__ = ["Violations", "find_violations", "MarkingStrategy", "PaperMarking", "ColumnMarking", "ScaledMarking",
+           "TransitionMarking"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,4 +197,30 @@ class ScaledMarking(MarkingStrategy):
         for i, r in zip(columns, ratio):
             cap = sd[path[i]] / max(r, 1.0) ** self.power
             marks[i] = (sd > cap) | (np.arange(sd.size) >= path[i])
+        return marks
+
+
+class TransitionMarking(MarkingStrategy):
+    """Mark the state that makes the violating transition gentler, not always its start.
+
+    A segment from (i, j) to (i + 1, j′) has constant s̈ = (ṡ_j′² − ṡ_j²) / 2Δs. When it
+    accelerates (j′ > j), marking its end state (i + 1, j′) makes the learner reach a
+    lower j′ from the same (i, j): less s̈ in that segment, and (i, j) stays usable.
+    When it brakes or cruises, lowering j′ would brake harder, so its start state is
+    marked, as the paper does. (Scaling the end velocity by the measured excess was
+    tried: on fine grids an accelerating segment climbs one ṡ row, so there is no row
+    in between to cap at.)
+    """
+
+    name = "transition"
+
+    def mark(self, problem, path, violations):
+        marks = np.zeros(problem.grid.shape, dtype=bool)
+        n = problem.grid.n
+        for i in np.unique(violations.segment[violations.over]):
+            if path[i + 1] > path[i] and i + 1 < n - 1:
+                marks[i + 1, path[i + 1]] = True
+            else:
+                column = max(int(i), 1)
+                marks[column, path[column]] = True
         return marks

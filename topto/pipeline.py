@@ -69,7 +69,8 @@ class PlanConfig:
     robot: str = "topto6"
     path: str = "line"
     plant: str = "pinocchio"
-    learner: str = "topto-sarsa"
+    #: ``topto-sarsa-plus`` (issue 8); the paper's own is ``topto-sarsa``.
+    learner: str = "topto-sarsa-plus"
     constraints: str = "kinematic"
     grid: tuple[int, int] | None = None
     seed: int = 0
@@ -85,8 +86,8 @@ class PlanConfig:
     mismatch: str | None = None
     #: Most runs on the plant, the step-1 run included (1: step 1 only).
     max_interactions: int = DEFAULT_MAX_INTERACTIONS
-    #: Marking strategy of step 2.
-    marking: str = "paper"
+    #: Marking strategy of step 2 (``transition``: fewest runs on the benchmarks; the paper's is ``paper``).
+    marking: str = "transition"
     #: Model-based planners (``toppra``, ``dp-torque``) planned on the nominal model and run
     #: on the plant after the loop, for comparison.
     baselines: list = field(default_factory=list)
@@ -492,6 +493,9 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     learner_kwargs = dict(config.learner_options)
     learner_kwargs.setdefault("seed", config.seed)
     if config.episodes is not None:
+        takes = _keywords(learner_factory)
+        if takes is not None and "max_episodes" not in takes:
+            raise ConfigError(f"learner '{config.learner}' has no episode cap: drop --episodes")
         learner_kwargs.setdefault("max_episodes", config.episodes)
     learner = _create(learner_factory, "learner", config.learner, reg, **learner_kwargs)
     digest = fingerprint(problem, robot, path.derivatives(problem.grid.s)[0], limits)
