@@ -297,6 +297,55 @@ def reproduce(
 
 @app.command()
 @reports_errors
+def sweep(
+    file: str = typer.Argument(..., help="Sweep file (TOML): [axes], [fixed], [[case]]."),
+    out_dir: str = typer.Option(..., "--out", help="Folder of the sweep: cases/<id>/ run directories and results.csv."),
+    workers: int = typer.Option(1, help="Local worker processes (0: run the cases here, one after another)."),
+    scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address (e.g. tcp://127.0.0.1:8786): run the cases there."),
+):
+    """Run many plans — the product of the sweep file's axes — and tabulate them in one
+    results.csv; running it again resumes (finished cases are kept)."""
+    from rich.live import Live
+
+    from .sweep import load_sweep, run_sweep
+
+    cases = load_sweep(file)
+    where = f"Dask at {scheduler}" if scheduler else (f"{workers} worker(s)" if workers else "this process")
+    err.print(f"topto sweep: {len(cases.cases)} cases on {where} into {out_dir}", markup=False)
+    state = {"text": ""}
+
+    def line(count) -> str:
+        return (f"cases: {count['done']} done, {count['running']} running, {count['failed']} failed "
+                f"of {count['total']}")
+
+    with Live(console=err, transient=False, auto_refresh=False, redirect_stdout=False,
+              redirect_stderr=False) as live:
+        def update(count):
+            state["text"] = line(count)
+            if err.is_terminal:
+                live.update(state["text"], refresh=True)
+
+        rows = run_sweep(cases, out_dir, workers=workers, scheduler=scheduler, on_update=update)
+    if not err.is_terminal:
+        err.print(state["text"], markup=False)
+    failed = [r for r in rows if r and r.get("status") not in ("violation-free", "max-interactions")]
+    for r in failed:
+        err.print(f"failed: {r.get('error') or r.get('status')}", markup=False)
+    out.print(os.path.join(out_dir, "results.csv"), markup=False)
+
+
+@app.command("sweep-report")
+@reports_errors
+def sweep_report(out_dir: str = typer.Argument(..., help="The folder of a topto sweep.")):
+    """Summary tables and plots across a sweep (report.md and PNG)."""
+    from .sweep_report import sweep_report as write_report
+
+    for file in write_report(out_dir):
+        out.print(file, markup=False)
+
+
+@app.command()
+@reports_errors
 def report(run_dir: str = typer.Argument(..., help="A run directory of topto plan.")):
     """Draw the figures of a run directory again (phase plane, torques, convergence, interactions)."""
     from .errors import first_line

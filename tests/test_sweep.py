@@ -1,0 +1,152 @@
+"""``topto sweep`` (issue 9): 12 cases equal case by case in this process, on a local pool and on
+a Dask LocalCluster on loopback; a failing case recorded while the others run; resume after a
+kill; malformed sweep files refused before anything runs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from typer.testing import CliRunner
+
+from topto.cli import app
+from topto.errors import ConfigError
+from topto.pipeline import PlanConfig, plan
+from topto.sweep import TIMING_COLUMNS, load_sweep, run_sweep
+
+SWEEP = """
+[axes]
+path = ["line", "cosine"]
+learner = ["topto-sarsa-plus", "dp"]
+seed = [0, 1, 2]
+
+[fixed]
+plant = "pinocchio"
+grid = "60x80"
+torque = [101.0, 101.0, 35.0, 8.0, 6.5, 6.5]
+max_interactions = 30
+"""
+
+
+def _table(out) -> dict:
+    with open(os.path.join(out, "results.csv"), encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    return {r["case"]: {k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows}
+
+
+@pytest.fixture(scope="module")
+def sweep_file(tmp_path_factory):
+    file = tmp_path_factory.mktemp("sweep") / "sweep.toml"
+    file.write_text(SWEEP)
+    return str(file)
+
+
+@pytest.fixture(scope="module")
+def sequential(sweep_file, tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("sequential") / "out")
+    rows = run_sweep(load_sweep(sweep_file), out, workers=0)
+    assert len(rows) == 12 and all(r["status"] == "violation-free" for r in rows)
+    assert any(r["runs"] > 1 for r in rows)             # the loop had work to do
+    return out
+
+
+def test_each_case_is_an_ordinary_run_equal_to_topto_plan(sequential, sweep_file, tmp_path):
+    sweep = load_sweep(sweep_file)
+    case = sweep.cases[7]
+    folder = os.path.join(sequential, "cases", sweep.case_id(case))
+    with open(os.path.join(folder, "summary.json"), encoding="utf-8") as fh:
+        summary = json.load(fh)
+    direct = plan(PlanConfig(**case, out=str(tmp_path / "direct"))).summary
+    assert summary["final"]["T"] == direct["final"]["T"] and summary["seed"] == case["seed"]
+    assert os.path.isfile(os.path.join(folder, "plan.json"))
+    row = _table(sequential)[sweep.case_id(case)]
+    assert float(row["T_final"]) == direct["final"]["T"] and row["learner"] == case["learner"]
+
+
+def test_a_local_pool_gives_the_same_table(sequential, sweep_file, tmp_path):
+    out = str(tmp_path / "pool")
+    run_sweep(load_sweep(sweep_file), out, workers=2)
+    assert _table(out) == _table(sequential)
+
+
+def test_a_dask_cluster_on_loopback_gives_the_same_table(sequential, sweep_file, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    out = str(tmp_path / "dask")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        run_sweep(load_sweep(sweep_file), out, scheduler=cluster.scheduler_address)
+    assert _table(out) == _table(sequential)
+
+
+def test_a_failing_case_is_recorded_and_the_others_run(tmp_path):
+    file = tmp_path / "s.toml"
+    file.write_text('[axes]\nseed = [0, 1]\n[fixed]\nplant = "pinocchio"\ngrid = "60x80"\n'
+                    '[[case]]\nplant = "pinocchio"\ngrid = "3x2"\n')
+    result = CliRunner().invoke(app, ["sweep", str(file), "--out", str(tmp_path / "out"), "--workers", "0"])
+    assert result.exit_code == 0, result.output
+    rows = list(_table(str(tmp_path / "out")).values())
+    assert [r["status"] for r in rows] == ["violation-free", "violation-free", "failed"]
+    assert "no action leaves the start state" in rows[2]["error"]
+    assert "failed: no trajectory: no action leaves the start state" in result.stderr
+
+
+def test_a_sweep_killed_mid_way_resumes_keeping_the_finished_cases(sequential, sweep_file, tmp_path):
+    out = str(tmp_path / "out")
+    proc = subprocess.Popen([sys.executable, "-m", "topto.cli", "sweep", sweep_file, "--out", out, "--workers", "1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    cases = os.path.join(out, "cases")
+    end = time.monotonic() + 120
+    while not (os.path.isdir(cases) and sum(os.path.isfile(os.path.join(cases, d, "case.json"))
+                                            for d in os.listdir(cases)) >= 4):
+        assert proc.poll() is None and time.monotonic() < end
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)                 # the sweep and its worker
+    proc.wait()
+    kept = {d: os.path.getmtime(os.path.join(cases, d, "case.json")) for d in os.listdir(cases)
+            if os.path.isfile(os.path.join(cases, d, "case.json"))}
+    assert 4 <= len(kept) < 12
+    run_sweep(load_sweep(sweep_file), out, workers=0)
+    assert {d: os.path.getmtime(os.path.join(cases, d, "case.json")) for d in kept} == kept   # not rerun
+    assert _table(out) == _table(sequential)
+
+
+def test_sweep_report_writes_tables_and_plots(sequential):
+    result = CliRunner().invoke(app, ["sweep-report", sequential])
+    assert result.exit_code == 0, result.output
+    report = open(os.path.join(sequential, "report.md"), encoding="utf-8").read()
+    assert "| topto-sarsa-plus | default | 6 | 6 |" in report and "| dp | default | 6 | 6 |" in report
+    for png in ("T_final_vs_runs.png", "T_final_box.png"):
+        assert os.path.getsize(os.path.join(sequential, png)) > 1000
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[axes\n", "malformed TOML"),
+    ("[axis]\nseed = [1]\n", "unknown table 'axis'"),
+    ("[axes]\nlearnr = ['dp']\n", "axes.learnr: not an option of topto plan"),
+    ("[axes]\nseed = 3\n", "axes.seed: must be a non-empty list"),
+    ("[axes]\nseed = []\n", "axes.seed: must be a non-empty list"),
+    ("[axes]\nlearner = ['dp', 'topto-sars']\n", "case 2: unknown learner 'topto-sars'"),
+    ("[axes]\npath = ['nowhere/p.csv']\n", "case 1 path: no such file: nowhere/p.csv"),
+    ("[axes]\npath = ['empty']\n", "axes.path[0]: folder empty holds no .csv or .json waypoint file"),
+    ("[axes]\ngrid = ['big']\n", "case 1 grid"),
+    ("[axes]\nseed = ['one']\n", "case 1: 'seed' must be"),
+    ("[axes]\nseed = [1, 1]\n", "two cases are the same"),
+    ("", "no case"),
+])
+def test_a_malformed_sweep_file_is_refused_before_anything_runs(tmp_path, text, message):
+    (tmp_path / "empty").mkdir()
+    file = tmp_path / "s.toml"
+    file.write_text(text)
+    result = CliRunner().invoke(app, ["sweep", str(file), "--out", str(tmp_path / "out")])
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert result.exit_code == 2 and len(lines) == 1 and message in lines[0], result.stderr
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(ConfigError):
+        load_sweep(str(file))
