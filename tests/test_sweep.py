@@ -150,3 +150,32 @@ def test_a_malformed_sweep_file_is_refused_before_anything_runs(tmp_path, text, 
     assert not (tmp_path / "out").exists()
     with pytest.raises(ConfigError):
         load_sweep(str(file))
+
+
+def test_dask_workers_discover_plugins_and_share_the_numba_cache(tmp_path, monkeypatch):
+    """A learner from a plugin (topto-greedy, installed by the README's test command) runs on
+    Dask workers, which find it through the entry points and load topto's numba cache."""
+    distributed = pytest.importorskip("distributed")
+    pytest.importorskip("topto_greedy")
+    import topto.learners.rng  # noqa: F401  (sets topto's numba cache folder)
+    from topto.plugins import Registry
+
+    monkeypatch.delenv("TOPTO_DISABLE_PLUGIN_AUTOLOAD", raising=False)     # workers inherit the environment
+    file = tmp_path / "s.toml"
+    file.write_text('[axes]\nlearner = ["greedy", "topto-sarsa-plus"]\n[fixed]\nplant = "pinocchio"\ngrid = "60x80"\n')
+    sweep = load_sweep(str(file), registry=Registry.from_entry_points(autoload=True))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        (found,) = client.run(_worker_view).values()
+        rows = run_sweep(sweep, str(tmp_path / "out"), scheduler=cluster.scheduler_address)
+    assert "greedy" in found["learners"] and found["numba_cache"] == os.environ["NUMBA_CACHE_DIR"]
+    assert [r["status"] for r in rows] == ["violation-free", "violation-free"]
+
+
+def _worker_view() -> dict:
+    import numba
+
+    import topto.learners.rng  # noqa: F401
+    from topto.plugins import get_registry
+
+    return {"learners": get_registry().names("learner"), "numba_cache": numba.config.CACHE_DIR}
