@@ -130,6 +130,8 @@ def test_a_run_directory_with_runs_is_not_started_over(tmp_path, reference):
     (lambda out: os.unlink(os.path.join(out, "interactions", "001", RUN_FILE)), "cannot read the run"),
     (lambda out: shutil.rmtree(os.path.join(out, "interactions", "001")), "has run 002 but no run 001"),
     (lambda out: open(os.path.join(out, "step1.ckpt"), "wb").write(b"junk"), "is not a topto checkpoint"),
+    (lambda out: open(os.path.join(out, "interactions", "002", RUN_FILE), "wb").write(b"PK junk"),
+     "cannot read the run"),
 ])
 def test_a_damaged_run_directory_is_refused_in_one_line(tmp_path, reference, damage, message):
     out = str(tmp_path / "run")
@@ -146,8 +148,10 @@ def test_a_checkpoint_of_another_version_or_problem_is_refused(tmp_path, referen
     out = str(tmp_path / "run")
     shutil.copytree(reference.run_dir, out)
     monkeypatch.setattr(checkpoint, "__version__", "0.0.1")
+    before = open(os.path.join(out, "plan.json"), "rb").read()
     with pytest.raises(ConfigError, match=r"written by topto 0\.1\.0 .*this is topto 0\.0\.1"):
         plan(resume_config(out), resume=True)
+    assert open(os.path.join(out, "plan.json"), "rb").read() == before     # left for that version
     monkeypatch.undo()
     with open(os.path.join(out, "plan.json"), encoding="utf-8") as fh:
         record = json.load(fh)
@@ -211,3 +215,35 @@ def test_ctrl_c_while_learning_step_1_says_how_to_resume(tmp_path):
     assert err.strip() == (f"topto: interrupted while learning step 1 (nothing ran on the plant); "
                            f"run it again with: topto plan --resume {out}")
     assert not os.path.exists(os.path.join(out, "interactions"))
+
+
+def test_runs_past_999_are_read_back_in_order(tmp_path):
+    for k in (0, 1, 999, 1000, 1001):
+        (tmp_path / "interactions" / f"{k:03d}").mkdir(parents=True)
+    with pytest.raises(ConfigError, match="has run 999 but no run 002"):
+        committed_folders(str(tmp_path))
+    for k in range(2, 999):
+        (tmp_path / "interactions" / f"{k:03d}").mkdir()
+    names = [os.path.basename(f) for f in committed_folders(str(tmp_path))]
+    assert names[-3:] == ["999", "1000", "1001"] and len(names) == 1002
+
+
+def test_a_run_directory_in_use_by_another_process_is_refused(tmp_path):
+    from topto.pipeline import _lock
+
+    out = str(tmp_path / "run")
+    os.makedirs(out)
+    held = _lock(out)
+    try:
+        with pytest.raises(ConfigError, match="is in use by another topto process"):
+            plan(PlanConfig(**CONFIG, out=out))
+    finally:
+        held.close()
+
+
+def test_baselines_already_run_are_not_run_again_on_resume(tmp_path):
+    out = str(tmp_path / "run")
+    config = PlanConfig(path="line", plant="pinocchio", grid=(60, 80), baselines=["ni"], out=out)
+    first = plan(config).summary["baselines"]["ni"]
+    again = plan(resume_config(out), resume=True).summary["baselines"]["ni"]
+    assert again == first                      # plan_s too: read back, not planned and run again

@@ -109,12 +109,22 @@ def test_a_sweep_killed_mid_way_resumes_keeping_the_finished_cases(sequential, s
         time.sleep(0.02)
     os.killpg(proc.pid, signal.SIGKILL)                 # the sweep and its worker
     proc.wait()
+    # The worker dies a moment after the sweep's process on a busy machine: until then it
+    # holds its case's run directory (the lock would refuse the resume of that case).
+    end = time.monotonic() + 30
+    while time.monotonic() < end:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.01)
     kept = {d: os.path.getmtime(os.path.join(cases, d, "case.json")) for d in os.listdir(cases)
             if os.path.isfile(os.path.join(cases, d, "case.json"))}
     assert 4 <= len(kept) < 12
     run_sweep(load_sweep(sweep_file), out, workers=0)
     assert {d: os.path.getmtime(os.path.join(cases, d, "case.json")) for d in kept} == kept   # not rerun
-    assert _table(out) == _table(sequential)
+    got, expected = _table(out), _table(sequential)
+    assert got == expected, [(k, got.get(k), expected[k]) for k in expected if got.get(k) != expected[k]]
 
 
 def test_sweep_report_writes_tables_and_plots(sequential):
@@ -179,3 +189,26 @@ def _worker_view() -> dict:
     from topto.plugins import get_registry
 
     return {"learners": get_registry().names("learner"), "numba_cache": numba.config.CACHE_DIR}
+
+
+def test_ctrl_c_stops_the_sweep_not_only_its_case(tmp_path, sweep_file, monkeypatch):
+    import topto.pipeline
+    from topto.errors import Interrupted
+
+    started = []
+
+    def interrupted(config, **kwargs):
+        started.append(config.out)
+        raise Interrupted("interrupted by the user")
+
+    monkeypatch.setattr(topto.pipeline, "plan", interrupted)
+    with pytest.raises(Interrupted):
+        run_sweep(load_sweep(sweep_file), str(tmp_path / "out"), workers=0)
+    assert len(started) == 1
+
+
+def test_an_unwritable_sweep_folder_is_one_line(tmp_path, sweep_file):
+    (tmp_path / "afile").write_text("x")
+    result = CliRunner().invoke(app, ["sweep", sweep_file, "--out", str(tmp_path / "afile" / "out")])
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert result.exit_code == 2 and len(lines) == 1 and "cannot create the sweep folder" in lines[0]

@@ -27,6 +27,7 @@ import json
 import os
 import pickle
 import shutil
+import zipfile
 import zlib
 
 import numpy as np
@@ -80,9 +81,10 @@ def load_learned(file: str, fingerprint: str, learner: str, state_file: str | No
             problem or learner.
     """
     result = _load(file, fingerprint)
-    if getattr(result, "learner", None) != learner:
-        raise ConfigError(f"{file} was learnt by '{getattr(result, 'learner', '?')}', "
-                          f"this run's learner is '{learner}'")
+    # The learner's registry name is in plan.json, which resume checked; a plugin's
+    # LearnResult.learner may differ from it (an alias), so it is not compared here.
+    if not hasattr(result, "path") or not hasattr(result, "T"):
+        raise ConfigError(f"{file} holds no learning result (learner '{learner}')")
     if state_file is not None:
         result = dataclasses.replace(result, state=_load(state_file, fingerprint))
     return result
@@ -164,7 +166,7 @@ def committed_folders(out: str) -> list[str]:
     root = os.path.join(out, INTERACTIONS)
     if not os.path.isdir(root):
         return []
-    names = sorted(n for n in os.listdir(root) if n.isdigit() and os.path.isdir(os.path.join(root, n)))
+    names = sorted((n for n in os.listdir(root) if n.isdigit() and os.path.isdir(os.path.join(root, n))), key=int)
     for k, name in enumerate(names):
         if int(name) != k:
             raise ConfigError(f"{root} has run {name} but no run {k:03d}: the run directory was edited")
@@ -194,7 +196,7 @@ def read_committed(folder: str, grid_shape) -> dict:
             measurement = Measurement(z["t"], z["q"], z["tau"], json.loads(str(z["info"])))
             violations = Violations(z["ratio"], z["over"], z["segment"])
             cells = z["marked"]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as exc:
         raise ConfigError(f"{folder}: cannot read the run ({type(exc).__name__}: {exc}); "
                           f"the run directory was edited") from None
     marked = np.zeros(grid_shape, bool)

@@ -307,9 +307,10 @@ def sweep(
     results.csv; running it again resumes (finished cases are kept)."""
     from rich.live import Live
 
-    from .sweep import load_sweep, run_sweep
+    from .sweep import load_sweep, prepare_out, run_sweep
 
     cases = load_sweep(file)
+    prepare_out(out_dir)
     where = f"Dask at {scheduler}" if scheduler else (f"{workers} worker(s)" if workers else "this process")
     err.print(f"topto sweep: {len(cases.cases)} cases on {where} into {out_dir}", markup=False)
     state = {"text": ""}

@@ -392,32 +392,31 @@ def _options(factory, options: dict, what: str, name: str):
         raise ConfigError(f"{what} '{name}' has no option {', '.join(unknown)} ({listing})")
 
 
-def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], None] | None = None,
-         stage: Callable[[str], None] | None = None,
-         on_interaction: Callable[[dict], None] | None = None, resume: bool = False) -> PlanResult:
-    """Run both steps and write the run directory.
+@dataclass
+class _Checked:
+    """What :func:`preflight` resolved."""
 
-    Args:
-        config: What to run.
-        resume: Continue the runs already in ``config.out`` (see :func:`resume_config`):
-            step 1 and every complete run are read back, not done again, and the loop
-            goes on from the last one with the learner's saved state and marks.
-        registry: Plugin registry (default: the installed plugins).
-        progress: ``progress(episodes_done, episode_cap)`` while learning.
-        stage: ``stage(message)`` as each stage starts.
-        on_interaction: ``on_interaction(record)`` after each run, with its
-            ``summary.json`` entry.
+    path_name: str
+    path_file: str | None
+    path_factory: object
+    learner_factory: object
+    constraints_factory: object
+    plant_factory: object
+    marking: object
+    profile: object
+
+
+def preflight(config: PlanConfig, registry=None) -> _Checked:
+    """Resolve every name and check every number of ``config`` before any work, so that a
+    typo fails at once (``plan`` calls it first; ``topto sweep`` calls it for every case
+    before any runs).
 
     Raises:
-        PlantError, LearningError, SafetyError: the loop stopped; the runs made so
-            far are on disk and ``summary.json`` says why it stopped.
+        ConfigError, UnknownNameError: one line naming what is wrong.
     """
     from .plugins import get_registry
-    from .robot import load_robot
 
-    say = stage or (lambda msg: None)
     reg = registry or get_registry()
-    # Resolve every name and check every number before any work, so typos fail at once.
     path_name, path_file = _path_name_and_file(config, reg)
     path_factory = reg.get("path", path_name)
     learner_factory = reg.get("learner", config.learner)
@@ -439,6 +438,10 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         from .mismatch import load_profile
 
         profile = load_profile(DEFAULT_MISMATCH if config.mismatch is None else config.mismatch)
+    grid = config.grid
+    if grid is not None and not (isinstance(grid, (tuple, list)) and len(grid) == 2
+                                 and all(isinstance(v, int) and not isinstance(v, bool) for v in grid)):
+        raise ConfigError(f"grid must be two integers N x M, got {grid!r}")
     if config.grid is not None:
         check_grid_fits(*config.grid)
     if isinstance(config.seed, bool) or not isinstance(config.seed, int) or not 0 <= config.seed < 2 ** 63:
@@ -464,7 +467,45 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     unknown = [str(b) for b in config.baselines if b not in BASELINES]
     if unknown:
         raise ConfigError(f"unknown baseline {', '.join(unknown)} (known: {', '.join(BASELINES)})")
+    if config.episodes is not None:
+        takes = _keywords(learner_factory)
+        if takes is not None and "max_episodes" not in takes:
+            raise ConfigError(f"learner '{config.learner}' has no episode cap: drop --episodes")
+    return _Checked(path_name, path_file, path_factory, learner_factory, constraints_factory, plant_factory,
+                    marking, profile)
+
+
+def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], None] | None = None,
+         stage: Callable[[str], None] | None = None,
+         on_interaction: Callable[[dict], None] | None = None, resume: bool = False) -> PlanResult:
+    """Run both steps and write the run directory.
+
+    Args:
+        config: What to run.
+        resume: Continue the runs already in ``config.out`` (see :func:`resume_config`):
+            step 1 and every complete run are read back, not done again, and the loop
+            goes on from the last one with the learner's saved state and marks.
+        registry: Plugin registry (default: the installed plugins).
+        progress: ``progress(episodes_done, episode_cap)`` while learning.
+        stage: ``stage(message)`` as each stage starts.
+        on_interaction: ``on_interaction(record)`` after each run, with its
+            ``summary.json`` entry.
+
+    Raises:
+        PlantError, LearningError, SafetyError: the loop stopped; the runs made so
+            far are on disk and ``summary.json`` says why it stopped.
+    """
+    from .plugins import get_registry
+    from .robot import load_robot
+
+    say = stage or (lambda msg: None)
+    reg = registry or get_registry()
+    checked = preflight(config, reg)
+    path_name, path_file, plant_factory = checked.path_name, checked.path_file, checked.plant_factory
+    learner_factory, constraints_factory = checked.learner_factory, checked.constraints_factory
+    path_factory, marking, profile = checked.path_factory, checked.marking, checked.profile
     out = _prepare_out(config.out)
+    lock = _lock(out)          # released when plan() ends (the file is closed with its frame)
     record = _plan_record(out, config)
     _refuse_another_run(out, record)
     if not resume and committed_folders(out):
@@ -493,19 +534,23 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     learner_kwargs = dict(config.learner_options)
     learner_kwargs.setdefault("seed", config.seed)
     if config.episodes is not None:
-        takes = _keywords(learner_factory)
-        if takes is not None and "max_episodes" not in takes:
-            raise ConfigError(f"learner '{config.learner}' has no episode cap: drop --episodes")
         learner_kwargs.setdefault("max_episodes", config.episodes)
     learner = _create(learner_factory, "learner", config.learner, reg, **learner_kwargs)
     digest = fingerprint(problem, robot, path.derivatives(problem.grid.s)[0], limits)
-    # Everything named is valid: record what --resume will run again.
-    write_json(os.path.join(out, PLAN_FILE), record)
+    # Everything named is valid: record what --resume will run again. A resumed run keeps the
+    # file it was resumed from (a newer topto refused below must not rewrite it).
+    if not resume or not os.path.isfile(os.path.join(out, PLAN_FILE)):
+        write_json(os.path.join(out, PLAN_FILE), record)
     try:
         return _steps(config, reg, out, robot, limits, path, path_name, path_file, constraints, problem, learner,
                       marking, profile, plant_factory, warm_s, digest, resume, say, progress, on_interaction)
     except Interrupted:
         raise
+    except OSError as exc:
+        # A full disk or a removed folder: every run committed before is whole on disk.
+        what = exc.filename or out
+        raise ConfigError(f"cannot write {what}: {exc.strerror or exc}; the complete runs are kept in {out}: "
+                          f"fix it, then continue with: topto plan --resume {out}") from None
     except KeyboardInterrupt:
         # Ctrl-C anywhere else (writing step 1, opening the plant, a baseline): what is
         # complete is on disk; say where it stopped and how to go on.
@@ -514,6 +559,22 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         else:
             where = f"after {len(committed_folders(out))} complete run(s) on the plant, kept in {out}"
         raise Interrupted(f"interrupted {where}; run it again with: topto plan --resume {out}") from None
+    finally:
+        lock.close()
+
+
+def _lock(out: str):
+    """Hold ``out/.topto.lock``: two processes never write one run directory at once."""
+    import fcntl
+
+    handle = open(os.path.join(out, ".topto.lock"), "a")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        raise ConfigError(f"{out} is in use by another topto process (a plan or a sweep case running); "
+                          f"wait for it, or stop it first") from None
+    return handle
 
 
 def _steps(config, reg, out, robot, limits, path, path_name, path_file, constraints, problem, learner, marking,
@@ -597,7 +658,7 @@ def _steps(config, reg, out, robot, limits, path, path_name, path_file, constrai
                      config.torque_margin, config.torque_filter, digest)
         if earlier.interactions:
             # Seeded plants draw each run's noise from (seed, run number): go on where they were.
-            plant.continue_after(len(earlier.interactions))
+            getattr(plant, "continue_after", lambda runs: None)(len(earlier.interactions))
             loop.restore(earlier.interactions)
         try:
             interactions = loop.run(problem, learner, learned, path, trajectory, sample, runs, say,
@@ -613,6 +674,11 @@ def _steps(config, reg, out, robot, limits, path, path_name, path_file, constrai
         if config.baselines:
             summary["baselines"] = {}
             for name in config.baselines:
+                if name in earlier.baselines and os.path.isdir(os.path.join(out, "baselines", name)):
+                    say(f"baseline {name} read back (it ran on the plant before)")
+                    summary["baselines"][name] = earlier.baselines[name]
+                    _oracle_ratio(summary, name)
+                    continue
                 say(f"baseline {name}")
                 try:
                     summary["baselines"][name] = _baseline(name, path, limits, robot, problem.grid.shape,
@@ -622,13 +688,18 @@ def _steps(config, reg, out, robot, limits, path, path_name, path_file, constrai
                     write_json(os.path.join(out, "summary.json"), summary)
                     raise MeasurementPending(f"baseline {name}: {exc}; then continue with: "
                                              f"topto plan --resume {out}") from None
-                oracle = summary["baselines"][name]
-                if name == "oracle" and "T" in oracle and summary["final"].get("status") == "violation-free":
-                    summary["final"]["T_over_oracle"] = summary["final"]["T"] / oracle["T"]
+                _oracle_ratio(summary, name)
                 write_json(os.path.join(out, "summary.json"), summary)
     first = interactions[0]
     return PlanResult(config, summary, out, robot, path, loop.problem, learned, trajectory, sample,
                       first.measurement, interactions)
+
+
+def _oracle_ratio(summary: dict, name: str) -> None:
+    """``final.T_over_oracle`` once the oracle baseline is known and the final run is clean."""
+    oracle = summary["baselines"][name]
+    if name == "oracle" and "T" in oracle and summary["final"].get("status") == "violation-free":
+        summary["final"]["T_over_oracle"] = summary["final"]["T"] / oracle["T"]
 
 
 @dataclass
@@ -641,6 +712,8 @@ class _Earlier:
     interactions: list = field(default_factory=list)
     created: str | None = None
     resumed: list = field(default_factory=list)
+    #: Baselines already run on the plant (not run again: each run costs robot time).
+    baselines: dict = field(default_factory=dict)
 
     @classmethod
     def read(cls, out: str, digest: str, learner: str, problem, path) -> "_Earlier":
@@ -661,17 +734,23 @@ class _Earlier:
                                    os.path.join(folder, STATE_FILE) if newest else None)
             run = read_committed(folder, problem.grid.shape)
             record = run["record"]
+            try:
+                plant_s = float(record["plant_s"])
+            except (KeyError, TypeError, ValueError):
+                raise ConfigError(f"{folder}: record.json has no plant_s: the run directory was edited") from None
             interactions.append(Interaction(
                 k, learned, learned.trajectory(problem, path), run["measurement"], run["violations"],
-                run["marked"], float(record["plant_s"]), bool(record.get("verification")), record.get("fault"),
+                run["marked"], plant_s, bool(record.get("verification")), record.get("fault"),
                 bool(record.get("stopped"))))
         try:
             with open(os.path.join(out, "summary.json"), encoding="utf-8") as fh:
                 old = json.load(fh)
             created, resumed = old.get("created"), list(old.get("resumed") or [])
+            baselines = {k: v for k, v in (old.get("baselines") or {}).items()
+                         if isinstance(v, dict) and v.get("executed")}
         except (OSError, ValueError, AttributeError):
-            created, resumed = None, []
-        return cls(step1, interactions, created, resumed)
+            created, resumed, baselines = None, [], {}
+        return cls(step1, interactions, created, resumed, baselines)
 
 
 class _Loop:
@@ -720,6 +799,10 @@ class _Loop:
             done = clean > self.verify
             last = done or k + 1 >= runs
             if step.stopped:
+                if resumed and k + 1 >= runs:
+                    self._finish(step, "plant-failed", step.fault)
+                    raise PlantError(f"run {k} on plant '{self.plant_name}' failed: {step.fault} "
+                                     f"(and it was the last of --max-interactions {runs}; {self.out})")
                 if resumed:
                     # The earlier session stopped on a drive fault: run that trajectory again.
                     say(f"run {k} was stopped by the plant ({step.fault}); running its trajectory again")

@@ -37,7 +37,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-from .errors import ConfigError, ToptoError, first_line, read_text
+from .errors import ConfigError, Interrupted, ToptoError, first_line, read_text
 from .rundir import atomic_write, write_json
 
 __all__ = ["Sweep", "load_sweep", "run_sweep", "run_case", "RESULT_COLUMNS", "read_results"]
@@ -119,9 +119,13 @@ def load_sweep(file: str, registry=None) -> Sweep:
         values[key] = items
     cases = [dict(zip(values, combo)) for combo in itertools.product(*values.values())] if values else []
     cases = [{**fixed, **c} for c in cases]
-    cases += [{**fixed, **{k.replace("-", "_"): v for k, v in c.items()}} for c in explicit]
+    explicit = [{k.replace("-", "_"): v for k, v in c.items()} for c in explicit]
+    cases += [{**fixed, **c} for c in explicit]
     if not cases:
         raise ConfigError(f"{file}: no case: give [axes] lists or [[case]] tables")
+    both = sorted(set(values) & set(fixed))
+    if both:
+        raise _entry(file, f"fixed.{both[0]}", "is also an axis: keep it in one of them")
     sweep = Sweep(file=os.path.abspath(file), axes=sorted({*values, *(k for c in explicit for k in c)}))
     for k, case in enumerate(cases):
         sweep.cases.append(_check_case(file, base, k, case, registry))
@@ -153,6 +157,7 @@ def _check_case(file: str, base: str, k: int, case: dict, registry) -> dict:
     """One case's values resolved and checked, as PlanConfig keyword arguments."""
     from .config import check_plan_fields
     from .mismatch import load_profile
+    from .pipeline import PlanConfig, preflight
     from .plugins import get_registry
     from .problem import parse_grid
 
@@ -175,15 +180,13 @@ def _check_case(file: str, base: str, k: int, case: dict, registry) -> dict:
             case[key] = resolved
     try:
         check_plan_fields({k_: v for k_, v in case.items() if k_ != "grid"}, f"{where}")
-        for kind in ("plant", "learner", "marking", "constraints"):
-            if kind in case:
-                reg.get(kind, case[kind])
-        for kind in ("robot", "path"):
-            name = case.get(kind)
-            if isinstance(name, str) and not os.path.isfile(name):
-                reg.get(kind, name)
+        name = case.get("robot")
+        if isinstance(name, str) and not os.path.isfile(name):
+            reg.get("robot", name)
         if isinstance(case.get("mismatch"), str):
             load_profile(case["mismatch"])
+        # Everything topto plan checks before it starts: names, options, numbers, grid size.
+        preflight(PlanConfig(**case), reg)
     except ToptoError as exc:
         raise _entry(file, where, first_line(exc)) from None
     return case
@@ -208,6 +211,8 @@ def run_case(case: dict, out: str) -> dict:
         else:
             result = plan(PlanConfig(**case, out=out))
         row.update(_figures(result.summary))
+    except (Interrupted, KeyboardInterrupt):
+        raise                      # Ctrl-C or kill stops the sweep, not just this case
     except ToptoError as exc:
         row["error"] = first_line(exc)
         summary = _read_json(os.path.join(out, "summary.json"))
@@ -253,6 +258,14 @@ def _figures(summary: dict) -> dict:
     }
 
 
+def prepare_out(out: str) -> None:
+    """Create ``out/cases``; one line when it cannot be."""
+    try:
+        os.makedirs(os.path.join(out, "cases"), exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot create the sweep folder {out}: {exc.strerror or exc}") from None
+
+
 def run_sweep(sweep: Sweep, out: str, *, workers: int = 1, scheduler: str | None = None,
               on_update: Callable[[dict], None] | None = None) -> list[dict]:
     """Run every case not finished yet; write ``results.csv``; return the rows in case order.
@@ -264,7 +277,7 @@ def run_sweep(sweep: Sweep, out: str, *, workers: int = 1, scheduler: str | None
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or not 0 <= workers <= 256:
         raise ConfigError(f"--workers must be an integer in [0, 256], got {workers!r}")
-    os.makedirs(os.path.join(out, "cases"), exist_ok=True)
+    prepare_out(out)
     _record_sweep(sweep, out)
     folders = [os.path.join(os.path.abspath(out), "cases", sweep.case_id(c)) for c in sweep.cases]
     rows: list[dict | None] = [_finished_row(f) for f in folders]
@@ -298,12 +311,29 @@ def _run_pool(sweep, folders, todo, workers, count, update, finished) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     # spawn: a fresh interpreter per worker, as on a cluster (no state forked from this one).
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    # Workers ignore Ctrl-C: the sweep's process decides, and stops them.
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_ignore_sigint)
+    try:
         futures = {pool.submit(run_case, sweep.cases[k], folders[k]): k for k in todo}
         count["running"] = min(workers, len(todo))
         update(dict(count))
         for future in as_completed(futures):
             finished(futures[future], _result_or_error(future))
+    except BaseException:
+        # Ctrl-C or kill: no new case starts, the running ones stop (their complete runs are
+        # on disk; a rerun resumes them).
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+
+
+def _ignore_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _run_dask(sweep, folders, todo, scheduler, count, update, finished) -> None:
@@ -316,8 +346,10 @@ def _run_dask(sweep, folders, todo, scheduler, count, update, finished) -> None:
     except (OSError, TimeoutError, ValueError) as exc:
         raise ConfigError(f"cannot reach the Dask scheduler at {scheduler}: {first_line(exc)}") from None
     with client:
-        futures = [client.submit(run_case, sweep.cases[k], folders[k], key=f"topto-case-{k}-{os.path.basename(folders[k])}",
-                                 pure=False) for k in todo]
+        # The key names the case's folder: two sweeps on one scheduler never share a task.
+        futures = [client.submit(run_case, sweep.cases[k], folders[k], pure=False,
+                                 key=f"topto-case-{hashlib.sha1(folders[k].encode()).hexdigest()[:16]}")
+                   for k in todo]
         index = {f.key: k for f, k in zip(futures, todo)}
         count["running"] = min(len(todo), sum(client.nthreads().values()) or 1)
         update(dict(count))

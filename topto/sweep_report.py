@@ -35,6 +35,9 @@ def sweep_report(out: str) -> list[str]:
     rows = read_results(out)
     if not rows:
         raise ConfigError(f"{out}: results.csv has no case yet")
+    missing = sorted({"case", "status", "runs", "T_final", "T_over_step1", "T_over_oracle", "learn_s"} - set(rows[0]))
+    if missing:
+        raise ConfigError(f"{out}: results.csv is not a topto sweep table (no column {', '.join(missing)})")
     groups = defaultdict(list)
     for row in rows:
         groups[_group_key(row)].append(row)

@@ -512,17 +512,16 @@ def greedy_viable(lo, hi, feasible, top, dead, path):
 
     Velocity index 0 is an action only into the last column, whose only goal is (N−1, 0).
     Returns ``(found, reach, failures)``: when found, ``path`` holds the velocity index
-    at each column; else ``reach`` is the last column reachable from (0, 0) (the walk
-    has visited every reachable state before (0, 0) dies; −1 if it is infeasible).
+    at each column; else ``reach`` is the last column reachable from (0, 0) (−1 if it
+    is infeasible), to say where the reachable set ends.
     ``failures`` is the number of dead ends found.
     """
     n, m = feasible.shape
     failures = 0
-    deepest = 0
     if not feasible[0, 0]:
         return False, -1, failures
     if dead[0, 0]:
-        return False, 0, failures
+        return False, _forward_reach(lo, hi, feasible), failures
     i = 0
     j = 0
     path[0] = 0
@@ -539,14 +538,15 @@ def greedy_viable(lo, hi, feasible, top, dead, path):
             dead[i, j] = True
             failures += 1
             if i == 0:
-                return False, deepest, failures
+                # States dead from earlier calls are not entered again, so the walk's
+                # depth may fall short of the reachable set: measure it.
+                return False, _forward_reach(lo, hi, feasible), failures
             i -= 1
             j = path[i]
             continue
         i += 1
         j = t
         path[i] = j
-        deepest = max(deepest, i)
     return True, n - 1, failures
 
 

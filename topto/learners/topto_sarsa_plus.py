@@ -77,7 +77,10 @@ class ToptoSarsaPlusLearner(Learner):
             state = PlusState(top=hi.copy(), dead=np.zeros(problem.feasible.shape, bool),
                               feasible=problem.feasible.copy())
         else:
-            state = PlusState(top=state.top.copy(), dead=state.dead.copy(), feasible=problem.feasible.copy())
+            # Clamped to this problem's ranges: a state saved on a grid of the same shape but
+            # other limits must never allow an action outside them.
+            state = PlusState(top=np.minimum(state.top, hi), dead=state.dead.copy(),
+                              feasible=problem.feasible.copy())
         path = np.zeros(problem.grid.n, np.int32)
         found, reach, failures = K.greedy_viable(lo, hi, problem.feasible, state.top, state.dead, path)
         elapsed = time.perf_counter() - t0
