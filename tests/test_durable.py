@@ -247,3 +247,11 @@ def test_baselines_already_run_are_not_run_again_on_resume(tmp_path):
     first = plan(config).summary["baselines"]["ni"]
     again = plan(resume_config(out), resume=True).summary["baselines"]["ni"]
     assert again == first                      # plan_s too: read back, not planned and run again
+
+
+def test_run_directory_files_follow_the_umask_not_0600(tmp_path):
+    """A run directory is read by the team: its files get the umask's mode, not mkstemp's 0600."""
+    from topto.rundir import _UMASK, atomic_write
+
+    atomic_write(str(tmp_path / "a.txt"), "x")
+    assert os.stat(tmp_path / "a.txt").st_mode & 0o777 == 0o666 & ~_UMASK

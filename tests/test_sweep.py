@@ -131,7 +131,7 @@ def test_sweep_report_writes_tables_and_plots(sequential):
     result = CliRunner().invoke(app, ["sweep-report", sequential])
     assert result.exit_code == 0, result.output
     report = open(os.path.join(sequential, "report.md"), encoding="utf-8").read()
-    assert "| topto-sarsa-plus | default | 6 | 6 |" in report and "| dp | default | 6 | 6 |" in report
+    assert "| topto-sarsa-plus | transition | 6 | 6 |" in report and "| dp | transition | 6 | 6 |" in report
     for png in ("T_final_vs_runs.png", "T_final_box.png"):
         assert os.path.getsize(os.path.join(sequential, png)) > 1000
 

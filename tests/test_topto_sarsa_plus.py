@@ -100,3 +100,12 @@ def test_random_problems_give_the_grid_optimum_or_the_same_refusal(small_constra
             ToptoSarsaPlusLearner().learn(problem)
         return
     assert ToptoSarsaPlusLearner().learn(problem).T == pytest.approx(expected, rel=2e-3)
+
+
+def test_the_greedy_plugin_says_where_the_reachable_set_ends_too(small_problem):
+    greedy = pytest.importorskip("topto_greedy.learner")
+    marks = np.zeros(small_problem.grid.shape, bool)
+    marks[20, 1:] = True
+    learner = next(v for v in vars(greedy).values() if isinstance(v, type) and getattr(v, "name", "") == "greedy")
+    with pytest.raises(LearningError, match=r"greedy: no trajectory reaches .* ends at column 19 "):
+        learner().learn(small_problem.with_marked(marks))

@@ -25,6 +25,16 @@ import numpy as np
 __all__ = ["atomic_write", "atomic_write_bytes", "fsync_dir", "write_json", "write_csv", "new_run_dir"]
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+#: The process's umask, read once at import (reading it means setting it).
+_UMASK = _umask()
+
+
 def atomic_write(path: str, data: str) -> None:
     """Write ``data`` (text, UTF-8) to ``path`` atomically."""
     atomic_write_bytes(path, data.encode("utf-8"))
@@ -36,6 +46,8 @@ def atomic_write_bytes(path: str, data: bytes) -> None:
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
     try:
+        # mkstemp makes the file 0600; a run directory is read by the whole team (umask decides).
+        os.fchmod(fd, 0o666 & ~_UMASK)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()

@@ -376,15 +376,24 @@ def _record_sweep(sweep: Sweep, out: str) -> None:
     write_json(target, record)
 
 
+#: Options every row names, axis or not (what a case ran with, its defaults included).
+IDENTITY = ("robot", "path", "plant", "learner", "marking", "mismatch", "seed")
+
+
 def _write_results(sweep: Sweep, out: str, rows: list) -> None:
-    columns = ["case", *sweep.axes, *RESULT_COLUMNS]
+    from .pipeline import PlanConfig
+
+    defaults = dataclasses.asdict(PlanConfig())
+    extra = [k for k in IDENTITY if k not in sweep.axes]
+    columns = ["case", *sweep.axes, *extra, *RESULT_COLUMNS]
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
     writer.writeheader()
     for case, row in zip(sweep.cases, rows):
         if row is None:
             continue
-        values = {k: ("x".join(map(str, v)) if isinstance(v, (tuple, list)) else v) for k, v in case.items()}
+        values = {k: ("x".join(map(str, v)) if isinstance(v, (tuple, list)) else v)
+                  for k, v in {**{k: defaults[k] for k in extra}, **case}.items()}
         if "path" in values and os.path.isfile(str(values["path"])):
             values["path"] = os.path.basename(values["path"])
         writer.writerow({"case": sweep.case_id(case), **values, **row})

@@ -35,7 +35,11 @@ class GreedyLearner(Learner):
             reach = (stop >= start) & (csum[np.maximum(stop + 1, 0)] - csum[np.clip(start, 0, m)] > 0)
             ok[i] = reach & feas[i]
         if not ok[0, 0]:
-            raise LearningError("greedy: no trajectory reaches (s=1, ṡ=0) on this grid")
+            # Say where the reachable set ends, as topto's own learners do.
+            from topto.learners.base import reachable_column
+            from topto.learners.dp import unreachable_message
+
+            raise LearningError(f"greedy: {unreachable_message(problem, reachable_column(problem))}")
         path = np.zeros(n, np.int32)
         j = 0
         for i in range(n - 1):
