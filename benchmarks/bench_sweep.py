@@ -11,7 +11,6 @@ aside) are identical across executors.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import tempfile
 import time
@@ -30,20 +29,13 @@ max_interactions = 50
 """
 
 
-def table(out: str) -> dict:
-    from topto.sweep import TIMING_COLUMNS
-
-    with open(os.path.join(out, "results.csv"), encoding="utf-8") as fh:
-        return {r["case"]: {k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(fh)}
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--no-dask", action="store_true", help="skip the Dask LocalCluster run")
     args = ap.parse_args()
 
     from topto.learners import _kernels
-    from topto.sweep import load_sweep, run_sweep
+    from topto.sweep import figures_by_case, load_sweep, run_sweep
 
     _kernels.warm_up()                       # the numba cache is on disk before any worker starts
     with tempfile.TemporaryDirectory() as tmp:
@@ -58,7 +50,7 @@ def main() -> None:
             t0 = time.perf_counter()
             rows = run_sweep(sweep, out, **kwargs)
             walls[label] = time.perf_counter() - t0
-            tables[label] = table(out)
+            tables[label] = figures_by_case(out)
             print(f"{label:>10}: {len(rows)} cases in {walls[label]:.1f} s "
                   f"({sum(r['status'] == 'violation-free' for r in rows)} violation-free)", flush=True)
         if not args.no_dask:
@@ -70,7 +62,7 @@ def main() -> None:
                               dashboard_address=None) as cluster:
                 run_sweep(sweep, out, scheduler=cluster.scheduler_address)
             walls["dask"] = time.perf_counter() - t0
-            tables["dask"] = table(out)
+            tables["dask"] = figures_by_case(out)
             print(f"{'dask':>10}: 2 workers on a LocalCluster in {walls['dask']:.1f} s (cluster start included)")
         print(f"speed-up of 2 workers over 1: {walls['1 worker'] / walls['2 workers']:.2f}× (bar: ≥ 1.7×)")
         same = all(t == tables["1 worker"] for t in tables.values())

@@ -4,7 +4,6 @@ kill; malformed sweep files refused before anything runs."""
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import signal
@@ -18,7 +17,8 @@ from typer.testing import CliRunner
 from topto.cli import app
 from topto.errors import ConfigError
 from topto.pipeline import PlanConfig, plan
-from topto.sweep import TIMING_COLUMNS, load_sweep, run_sweep
+from topto.sweep import figures_by_case as _table
+from topto.sweep import load_sweep, run_sweep
 
 SWEEP = """
 [axes]
@@ -32,12 +32,6 @@ grid = "60x80"
 torque = [101.0, 101.0, 35.0, 8.0, 6.5, 6.5]
 max_interactions = 30
 """
-
-
-def _table(out) -> dict:
-    with open(os.path.join(out, "results.csv"), encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
-    return {r["case"]: {k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows}
 
 
 @pytest.fixture(scope="module")

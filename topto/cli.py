@@ -307,7 +307,7 @@ def sweep(
     results.csv; running it again resumes (finished cases are kept)."""
     from rich.live import Live
 
-    from .sweep import load_sweep, prepare_out, run_sweep
+    from .sweep import FINISHED, load_sweep, prepare_out, run_sweep
 
     cases = load_sweep(file)
     prepare_out(out_dir)
@@ -329,7 +329,7 @@ def sweep(
         rows = run_sweep(cases, out_dir, workers=workers, scheduler=scheduler, on_update=update)
     if not err.is_terminal:
         err.print(state["text"], markup=False)
-    failed = [r for r in rows if r and r.get("status") not in ("violation-free", "max-interactions")]
+    failed = [r for r in rows if r and r.get("status") not in FINISHED]
     for r in failed:
         err.print(f"failed: {r.get('error') or r.get('status')}", markup=False)
     out.print(os.path.join(out_dir, "results.csv"), markup=False)

@@ -215,12 +215,8 @@ class TransitionMarking(MarkingStrategy):
     name = "transition"
 
     def mark(self, problem, path, violations):
-        marks = np.zeros(problem.grid.shape, dtype=bool)
-        n = problem.grid.n
-        for i in np.unique(violations.segment[violations.over]):
-            if path[i + 1] > path[i] and i + 1 < n - 1:
-                marks[i + 1, path[i + 1]] = True
-            else:
-                column = max(int(i), 1)
-                marks[column, path[column]] = True
-        return marks
+        segments = violations.segments
+        path = np.asarray(path)
+        accelerates = (path[segments + 1] > path[segments]) & (segments + 1 < problem.grid.n - 1)
+        # Segment i + 1 starts at segment i's end state: segment_states marks it.
+        return segment_states(problem, path, np.where(accelerates, segments + 1, segments))

@@ -508,8 +508,9 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     lock = _lock(out)          # released when plan() ends (the file is closed with its frame)
     record = _plan_record(out, config)
     _refuse_another_run(out, record)
-    if not resume and committed_folders(out):
-        raise ConfigError(f"{out} holds {len(committed_folders(out))} complete run(s) of this configuration: "
+    complete = committed_folders(out)
+    if not resume and complete:
+        raise ConfigError(f"{out} holds {len(complete)} complete run(s) of this configuration: "
                           f"continue them with --resume {out}, or choose another --out")
 
     say(f"loading robot {config.robot}")

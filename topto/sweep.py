@@ -40,7 +40,7 @@ from typing import Callable
 from .errors import ConfigError, Interrupted, ToptoError, first_line, read_text
 from .rundir import atomic_write, write_json
 
-__all__ = ["Sweep", "load_sweep", "run_sweep", "run_case", "RESULT_COLUMNS", "read_results"]
+__all__ = ["Sweep", "load_sweep", "run_sweep", "run_case", "RESULT_COLUMNS", "read_results", "figures_by_case"]
 
 SWEEP_FILE = "sweep.json"
 RESULTS_FILE = "results.csv"
@@ -416,3 +416,9 @@ def read_results(out: str) -> list[dict]:
                 row[k] = v
         rows.append(row)
     return rows
+
+
+def figures_by_case(out: str) -> dict[str, dict]:
+    """Each case's row of ``results.csv`` without its wall-clock columns: what must be equal,
+    case by case, whichever executor ran the sweep."""
+    return {row["case"]: {k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in read_results(out)}

@@ -7,7 +7,7 @@ import statistics
 from collections import defaultdict
 
 from .errors import ConfigError
-from .sweep import read_results
+from .sweep import FINISHED, read_results
 
 __all__ = ["sweep_report"]
 
@@ -42,9 +42,9 @@ def sweep_report(out: str) -> list[str]:
     for row in rows:
         groups[_group_key(row)].append(row)
     lines = [f"# Sweep `{os.path.basename(os.path.abspath(out))}`", "",
-             f"{len(rows)} cases: {sum(r['status'] in ('violation-free', 'max-interactions') for r in rows)} "
+             f"{len(rows)} cases: {sum(r['status'] in FINISHED for r in rows)} "
              f"finished, {sum(r['status'] == 'violation-free' for r in rows)} violation-free, "
-             f"{sum(r['status'] not in ('violation-free', 'max-interactions') for r in rows)} failed.", "",
+             f"{sum(r['status'] not in FINISHED for r in rows)} failed.", "",
              "Medians over the cases of each learner and marking strategy (every path, seed and profile):", "",
              "| learner | marking | cases | violation-free | T final / T step 1 | runs | T / T_oracle | learn step 1 [s] |",
              "|---|---|---|---|---|---|---|---|"]
@@ -55,7 +55,7 @@ def sweep_report(out: str) -> list[str]:
                      f"{_fmt(_median([r['runs'] for r in members]), '.0f')} | "
                      f"{_fmt(_median([r['T_over_oracle'] for r in members]), '.4f')} | "
                      f"{_fmt(_median([r['learn_s'] for r in members]), '.3g')} |")
-    failed = [r for r in rows if r["status"] not in ("violation-free", "max-interactions")]
+    failed = [r for r in rows if r["status"] not in FINISHED]
     if failed:
         lines += ["", "## Failed cases", "", "| case | error |", "|---|---|"]
         lines += [f"| {r['case']} | {str(r.get('error') or r['status']).replace('|', '/')} |" for r in failed]
