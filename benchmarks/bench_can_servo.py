@@ -27,7 +27,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from topto.learners import _kernels
-    from topto.pipeline import PlanConfig, plan
+    from topto.app.plan import PlanConfig, plan
 
     _kernels.warm_up()
     rows = []

@@ -30,7 +30,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from topto.learners import _kernels
-    from topto.pipeline import PlanConfig, plan
+    from topto.app.plan import PlanConfig, plan
 
     t0 = time.perf_counter()
     _kernels.warm_up()

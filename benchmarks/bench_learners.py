@@ -26,13 +26,13 @@ def main() -> None:
     args = ap.parse_args()
 
     t0 = time.perf_counter()
-    from topto.constraints import KinematicConstraints
+    from topto.core.constraints import KinematicConstraints
     from topto.learners.dp import DPLearner
     from topto.learners.sarsa import SarsaLearner
     from topto.learners.topto_sarsa import ToptoSarsaLearner
     from topto.paths.cartesian import cosine, line
-    from topto.problem import build_problem
-    from topto.robot import load_robot
+    from topto.core.problem import build_problem
+    from topto.robots.robot import load_robot
     from topto.robots import PAPER_ACCELERATION
 
     robot = load_robot("topto6")

@@ -50,8 +50,8 @@ def _commit() -> str:
 
 
 def torque_limits(robot_name: str, factor: float) -> list[float]:
-    from topto.pipeline import resolve_limits
-    from topto.robot import load_robot
+    from topto.robots.limits import resolve_limits
+    from topto.robots.robot import load_robot
 
     return list(resolve_limits(load_robot(robot_name))["torque"] * factor)
 
@@ -59,9 +59,10 @@ def torque_limits(robot_name: str, factor: float) -> list[float]:
 def references(robot_name: str, path_name: str, torque: list[float], seed: int) -> dict:
     """toppra's plan time and the oracle's T on the case's default grid."""
     from topto.baselines import run_baseline
-    from topto.pipeline import PlanConfig, load_path, resolve_limits
+    from topto.app.plan import PlanConfig, load_path
+    from topto.robots.limits import resolve_limits
     from topto.plugins import get_registry
-    from topto.robot import load_robot
+    from topto.robots.robot import load_robot
 
     registry = get_registry()
     robot = load_robot(robot_name, registry)
@@ -78,8 +79,8 @@ def references(robot_name: str, path_name: str, torque: list[float], seed: int) 
 
 
 def run_case(robot_name, path_name, torque, learner, marking, seed, max_interactions, ref) -> dict:
-    from topto.errors import ToptoError
-    from topto.pipeline import PlanConfig, plan
+    from topto.core.errors import ToptoError
+    from topto.app.plan import PlanConfig, plan
 
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()

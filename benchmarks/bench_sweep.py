@@ -35,7 +35,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from topto.learners import _kernels
-    from topto.sweep import figures_by_case, load_sweep, run_sweep
+    from topto.app.sweep import figures_by_case, load_sweep, run_sweep
 
     _kernels.warm_up()                       # the numba cache is on disk before any worker starts
     with tempfile.TemporaryDirectory() as tmp:

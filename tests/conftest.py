@@ -10,15 +10,15 @@ os.environ.setdefault("TOPTO_DISABLE_PLUGIN_AUTOLOAD", "1")
 import numpy as np
 import pytest
 
-from topto.constraints import KinematicConstraints
+from topto.core.constraints import KinematicConstraints
 from topto.paths.spline import SplinePath
-from topto.problem import build_problem
+from topto.core.problem import build_problem
 from topto.robots import PAPER_ACCELERATION
 
 
 @pytest.fixture(scope="session")
 def robot():
-    from topto.robot import load_robot
+    from topto.robots.robot import load_robot
 
     return load_robot("topto6")
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from topto.cli import app
+from topto.app.cli import app
 
 runner = CliRunner()
 
@@ -167,7 +167,7 @@ def topto(*args, pythonpath=None):
     env = {k: v for k, v in os.environ.items() if k != "TOPTO_DISABLE_PLUGIN_AUTOLOAD"}
     if pythonpath:
         env["PYTHONPATH"] = os.pathsep.join([str(pythonpath), *filter(None, [env.get("PYTHONPATH")])])
-    proc = subprocess.run([sys.executable, "-m", "topto.cli", *args], capture_output=True, text=True, env=env)
+    proc = subprocess.run([sys.executable, "-m", "topto.app.cli", *args], capture_output=True, text=True, env=env)
     proc.exit_code, proc.output = proc.returncode, proc.stdout + proc.stderr
     return proc
 
@@ -300,7 +300,7 @@ def test_compare_without_learners_is_one_line(tmp_path):
 
 
 def _plan_json(folder, config):
-    from topto.pipeline import PLAN_SCHEMA
+    from topto.app.plan import PLAN_SCHEMA
 
     folder.mkdir(exist_ok=True)
     (folder / "plan.json").write_text(json.dumps({"schema": PLAN_SCHEMA, "config": config}))
@@ -323,8 +323,8 @@ def test_a_hand_edited_plan_json_is_one_line_on_resume(tmp_path, config, fragmen
 
 
 def test_a_plan_json_grid_that_is_not_a_list_is_one_line(tmp_path):
-    from topto.errors import ConfigError
-    from topto.pipeline import resume_config
+    from topto.core.errors import ConfigError
+    from topto.app.plan import resume_config
 
     with pytest.raises(ConfigError, match="'grid' must be two integers"):
         resume_config(_plan_json(tmp_path / "run", {"grid": 5}))

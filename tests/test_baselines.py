@@ -9,9 +9,9 @@ import pytest
 
 from topto.baselines import TorqueConstraints, run_baseline
 from topto.baselines.model import model_peaks
-from topto.errors import ConfigError
-from topto.pipeline import resolve_limits
-from topto.safety import check_before_execution
+from topto.core.errors import ConfigError
+from topto.robots.limits import resolve_limits
+from topto.core.safety import check_before_execution
 
 pytest.importorskip("toppra", reason="the toppra package is not installed")
 
@@ -67,7 +67,7 @@ def test_plan_reports_baselines_run_on_the_plant(tmp_path):
     exceeds the measured limits; topto's final trajectory does not."""
     from typer.testing import CliRunner
 
-    from topto.cli import app
+    from topto.app.cli import app
 
     result = CliRunner().invoke(app, ["plan", "--plant", "mujoco", "--path", "line", "--learner", "dp",
                                       "--baseline", "ni,toppra,dp-torque,oracle", "--out", str(tmp_path)])
@@ -87,7 +87,7 @@ def test_plan_reports_baselines_run_on_the_plant(tmp_path):
 def test_an_unknown_baseline_is_refused_before_any_work(tmp_path):
     from typer.testing import CliRunner
 
-    from topto.cli import app
+    from topto.app.cli import app
 
     result = CliRunner().invoke(app, ["plan", "--baseline", "ni-like,toppra", "--out", str(tmp_path)])
     assert result.exit_code == 2 and "unknown baseline ni-like (known: ni, toppra, dp-torque, oracle)" in result.stderr
@@ -98,7 +98,7 @@ def test_the_oracle_keeps_the_true_limits_with_viscous_friction(robot, line_path
     profile): the oracle's trajectory keeps |τ_true + bias| ≤ τ_max at every 0.1 ms sample —
     the viscous term, not linear in ṡ², is bounded conservatively and tightly."""
     from topto.plants.pinocchio_plant import PinocchioPlant
-    from topto.robot import inverse_dynamics
+    from topto.robots.robot import inverse_dynamics
 
     with PinocchioPlant(robot, mismatch="friction", torque_limit=limits["torque"]) as plant:
         dynamics = plant.true_dynamics()
@@ -117,7 +117,7 @@ def test_the_oracle_is_never_slower_than_the_learned_trajectory(tmp_path):
     """On the Pinocchio plant (exact tracking) with joint 2 limited to 101 N·m, the learnt final
     trajectory is measured within the limits; the oracle, planned on the same grid with the
     plant's own dynamics, is at most one grid step slower (here: faster)."""
-    from topto.pipeline import PlanConfig, plan
+    from topto.app.plan import PlanConfig, plan
 
     result = plan(PlanConfig(path="line", plant="pinocchio", learner="dp", torque=[104, 101, 35, 8, 6.5, 6.5],
                              baselines=["oracle"], out=str(tmp_path), max_interactions=50))

@@ -18,10 +18,10 @@ import pytest
 
 can = pytest.importorskip("can", reason="python-can is not installed")
 
-from topto import cia402 as C  # noqa: E402
-from topto.errors import ConfigError, PlantError  # noqa: E402
-from topto.pipeline import PlanConfig, plan  # noqa: E402
-from topto.plants.can_servo import CanServoPlant  # noqa: E402
+from topto.plants.can import cia402 as C  # noqa: E402
+from topto.core.errors import ConfigError, PlantError  # noqa: E402
+from topto.app.plan import PlanConfig, plan  # noqa: E402
+from topto.plants.can.plant import CanServoPlant  # noqa: E402
 from topto.testing import demo_trajectory  # noqa: E402
 
 TORQUE = np.array([104, 103, 35, 8, 6.5, 6.5])
@@ -146,7 +146,7 @@ def _plan(tmp_path, **options):
 def test_topto_plan_can_servo_line_ends_violation_free(tmp_path):
     from typer.testing import CliRunner
 
-    from topto.cli import app
+    from topto.app.cli import app
 
     result = CliRunner().invoke(app, ["plan", "--plant", "can-servo", "--path", "line", "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
@@ -161,7 +161,7 @@ def test_topto_plan_can_servo_line_ends_violation_free(tmp_path):
 def test_over_torque_trip_stops_the_loop_and_keeps_the_partial_run(tmp_path):
     from typer.testing import CliRunner
 
-    from topto.cli import app
+    from topto.app.cli import app
 
     result = CliRunner().invoke(app, ["plan", "--plant", "can-servo", "--path", "line", "--learner", "dp",
                                       "--plant-opt", "trip=1.0", "--out", str(tmp_path)])
@@ -188,7 +188,7 @@ def test_over_torque_trip_can_mark_and_go_on(tmp_path):
 def _lead_in(robot, start) -> int:
     """Cycles a first run spends before its first measured sample: the move from the
     simulator's home (0) to ``start`` and the hold there (as the plant computes them)."""
-    from topto.plants.can_servo import APPROACH_SPEED, LEAD, _approach
+    from topto.plants.can.plant import APPROACH_SPEED, LEAD, _approach
 
     home = np.clip(np.zeros(robot.dof), robot.position_lower, robot.position_upper)
     approach = _approach(home, start, APPROACH_SPEED * robot.velocity, 2e-3)
@@ -216,7 +216,7 @@ def test_faults_in_a_run_keep_the_samples_before_them(robot, line_path, tmp_path
 
 def test_a_node_that_never_enables_stops_the_loop_and_loses_no_run(tmp_path):
     """Node 3 enables for run 0 and not for run 1: run 0 stays recorded."""
-    proc = subprocess.run([sys.executable, "-m", "topto.cli", "plan", "--plant", "can-servo", "--path", "line",
+    proc = subprocess.run([sys.executable, "-m", "topto.app.cli", "plan", "--plant", "can-servo", "--path", "line",
                            "--learner", "dp", "--out", str(tmp_path), "--plant-opt", 'sim_faults=["no-enable:node=3,after=1"]'],
                           capture_output=True, text=True)
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("topto:")]
@@ -243,7 +243,7 @@ def test_a_node_that_never_enables_stops_the_loop_and_loses_no_run(tmp_path):
     ({"sim_faults": ["melt:node=1"]}, "fault kind must be one of"),
 ])
 def test_bad_options_are_one_line_errors(robot, options, message):
-    from topto.errors import ToptoError
+    from topto.core.errors import ToptoError
 
     with pytest.raises(ToptoError) as info:
         CanServoPlant(robot, **options)
@@ -252,7 +252,7 @@ def test_bad_options_are_one_line_errors(robot, options, message):
 
 def test_across_processes_through_socketcand_on_loopback(robot):
     """`topto servo-sim` in its own process; the plant reaches it with python-can's socketcand interface."""
-    proc = subprocess.Popen([sys.executable, "-m", "topto.cli", "servo-sim", "--port", "0", "--duration", "120",
+    proc = subprocess.Popen([sys.executable, "-m", "topto.app.cli", "servo-sim", "--port", "0", "--duration", "120",
                              "--mismatch", "none"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
@@ -309,7 +309,7 @@ def test_a_drive_dropping_out_without_emcy_is_seen_in_its_statusword(robot):
 
 def test_a_tripped_drive_is_not_reset_without_consent(robot, line_path):
     from topto.learners.dp import DPLearner
-    from topto.problem import build_problem
+    from topto.core.problem import build_problem
 
     from conftest import paper_constraints
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from topto.cli import app
+from topto.app.cli import app
 
 runner = CliRunner()
 
@@ -185,7 +185,7 @@ def test_an_over_limit_trajectory_is_never_sent_to_the_plant(tmp_path):
 
     from topto import hookimpl
     from topto.learners.base import Learner, LearnResult
-    from topto.pipeline import PlanConfig, SafetyError, plan
+    from topto.app.plan import PlanConfig, SafetyError, plan
     from topto.plants.base import Plant
     from topto.plugins import Registry
 
@@ -266,7 +266,7 @@ def test_usage_errors_from_the_console_script_are_one_line():
 
     for args, fragment in ((["plan", "--episodes", "1.5"], "Invalid value for '--episodes'"),
                            (["plan", "--frobnicate"], "No such option: --frobnicate")):
-        proc = subprocess.run([sys.executable, "-m", "topto.cli", *args], capture_output=True, text=True)
+        proc = subprocess.run([sys.executable, "-m", "topto.app.cli", *args], capture_output=True, text=True)
         lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
         assert proc.returncode == 2 and len(lines) == 1, proc.stderr
         assert lines[0].startswith("topto: error: ") and fragment in lines[0]
@@ -333,7 +333,7 @@ def test_pybullet_line_runs_both_steps_and_json_stdout_stays_clean(tmp_path):
     prints on file descriptor 1 from C, which must not reach `--json`'s stdout."""
     import subprocess
 
-    proc = subprocess.run([sys.executable, "-m", "topto.cli", "plan", "--plant", "pybullet", "--path", "line",
+    proc = subprocess.run([sys.executable, "-m", "topto.app.cli", "plan", "--plant", "pybullet", "--path", "line",
                            "--out", str(tmp_path), "--json"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from topto.errors import BackendMissingError
-from topto.pipeline import _call_with_supported, resolve_limits
+from topto.core.errors import BackendMissingError
+from topto.app.plan import _call_with_supported
+from topto.robots.limits import resolve_limits
 from topto.plugins import Registry
 from topto.testing import check_learner, check_path, check_plant, demo_trajectory
 
@@ -54,7 +55,7 @@ def test_path_conformance(name, robot, joint_file):
 def _answer_replay(run_dir, robot, trajectory, limits):
     """Stand in for the person at the robot: run 0's log, measured on the nominal model."""
     from topto.plants.pinocchio_plant import PinocchioPlant
-    from topto.rundir import write_csv
+    from topto.core.files import write_csv
 
     folder = run_dir / "replay" / "run-000"
     folder.mkdir(parents=True)
@@ -84,8 +85,8 @@ def test_plant_conformance(name, robot, tmp_path):
 
 def test_demo_trajectory_is_safe_for_every_robot():
     """What check_plant sends by default passes topto's own safety gate."""
-    from topto.robot import load_robot
-    from topto.safety import check_before_execution
+    from topto.robots.robot import load_robot
+    from topto.core.safety import check_before_execution
 
     for name in REGISTRY.names("robot"):
         arm = load_robot(name, REGISTRY)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from topto.constraints import LIMIT_MARGIN, KinematicConstraints
-from topto.errors import ConfigError
+from topto.core.constraints import LIMIT_MARGIN, KinematicConstraints
+from topto.core.errors import ConfigError
 from topto.learners.dp import DPLearner
 from topto.learners.topto_sarsa import ToptoSarsaLearner
-from topto.pipeline import kinematic_peaks
+from topto.app.plan import kinematic_peaks
 from topto.robots import PAPER_ACCELERATION
 
 
@@ -115,7 +115,7 @@ def test_bad_limits_are_refused(small_path, values):
                                         ("line", (30, 2000))])
 def test_limits_hold_on_coarse_and_tall_grids(case, grid, request, robot):
     """Long segments on a curved path: the adaptive checks keep every sample inside."""
-    from topto.problem import build_problem
+    from topto.core.problem import build_problem
 
     path = request.getfixturevalue(f"{case}_path")
     c = KinematicConstraints(path, robot.velocity, PAPER_ACCELERATION)
@@ -129,7 +129,7 @@ def test_limits_hold_on_coarse_and_tall_grids(case, grid, request, robot):
 def test_limits_hold_on_a_zigzag_joint_spline(grid, robot):
     """A quintic spline through sharp joint-space corners varies fast between knots."""
     from topto.paths.spline import SplinePath
-    from topto.problem import build_problem
+    from topto.core.problem import build_problem
 
     rng = np.random.default_rng(4)
     s = np.linspace(0, 1, 20)

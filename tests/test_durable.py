@@ -21,9 +21,9 @@ import time
 import numpy as np
 import pytest
 
-from topto.checkpoint import RUN_FILE, STATE_FILE, committed_folders
-from topto.errors import ConfigError
-from topto.pipeline import PlanConfig, plan, resume_config
+from topto.runs.checkpoint import RUN_FILE, STATE_FILE, committed_folders
+from topto.core.errors import ConfigError
+from topto.app.plan import PlanConfig, plan, resume_config
 
 # cosine, friction only, 100×120: 33 runs to a violation-free, verified trajectory in ~2 s.
 # topto-sarsa (the paper's) keeps the largest learner state to commit; marking as the paper does.
@@ -143,7 +143,7 @@ def test_a_damaged_run_directory_is_refused_in_one_line(tmp_path, reference, dam
 
 
 def test_a_checkpoint_of_another_version_or_problem_is_refused(tmp_path, reference, monkeypatch):
-    import topto.checkpoint as checkpoint
+    import topto.runs.checkpoint as checkpoint
 
     out = str(tmp_path / "run")
     shutil.copytree(reference.run_dir, out)
@@ -163,7 +163,7 @@ def test_a_checkpoint_of_another_version_or_problem_is_refused(tmp_path, referen
 
 
 def _topto(*args, **kwargs):
-    return subprocess.Popen([sys.executable, "-m", "topto.cli", *args], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-m", "topto.app.cli", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, **kwargs)
 
 
@@ -229,7 +229,7 @@ def test_runs_past_999_are_read_back_in_order(tmp_path):
 
 
 def test_a_run_directory_in_use_by_another_process_is_refused(tmp_path):
-    from topto.pipeline import _lock
+    from topto.app.plan import _lock
 
     out = str(tmp_path / "run")
     os.makedirs(out)
@@ -251,7 +251,7 @@ def test_baselines_already_run_are_not_run_again_on_resume(tmp_path):
 
 def test_run_directory_files_follow_the_umask_not_0600(tmp_path):
     """A run directory is read by the team: its files get the umask's mode, not mkstemp's 0600."""
-    from topto.rundir import _UMASK, atomic_write
+    from topto.core.files import _UMASK, atomic_write
 
     atomic_write(str(tmp_path / "a.txt"), "x")
     assert os.stat(tmp_path / "a.txt").st_mode & 0o777 == 0o666 & ~_UMASK

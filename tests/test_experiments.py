@@ -6,8 +6,8 @@ import json
 
 from typer.testing import CliRunner
 
-from topto.cli import app
-from topto.experiments import PAPER
+from topto.app.cli import app
+from topto.app.experiments import PAPER
 
 runner = CliRunner()
 

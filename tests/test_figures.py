@@ -8,8 +8,8 @@ import os
 import pytest
 from typer.testing import CliRunner
 
-from topto.cli import app
-from topto.figures import FIGURES
+from topto.app.cli import app
+from topto.app.figures import FIGURES
 
 runner = CliRunner()
 

@@ -7,11 +7,11 @@ import itertools
 import numpy as np
 import pytest
 
-from topto.errors import LearningError
+from topto.core.errors import LearningError
 from topto.learners.dp import DPLearner
 from topto.learners.sarsa import SarsaLearner
 from topto.learners.topto_sarsa import ToptoSarsaLearner
-from topto.problem import build_problem
+from topto.core.problem import build_problem
 
 
 def _brute_force(problem):
@@ -117,7 +117,7 @@ def test_start_stall_guard(small_problem):
 
 
 def test_bad_parameters_are_refused():
-    from topto.errors import ConfigError
+    from topto.core.errors import ConfigError
 
     with pytest.raises(ConfigError):
         ToptoSarsaLearner(alpha=1.5)

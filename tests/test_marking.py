@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from topto.errors import ConfigError
+from topto.core.errors import ConfigError
 from topto.learners.dp import DPLearner
-from topto.marking import ColumnMarking, PaperMarking, ScaledMarking, TransitionMarking, find_violations
-from topto.measurement import Measurement
-from topto.pipeline import PlanConfig, plan
+from topto.updates.marking import ColumnMarking, PaperMarking, ScaledMarking, TransitionMarking, find_violations
+from topto.core.measurement import Measurement
+from topto.app.plan import PlanConfig, plan
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from topto.errors import ConfigError, UnknownNameError
-from topto.mismatch import PROFILES, MismatchProfile, load_profile
+from topto.core.errors import ConfigError, UnknownNameError
+from topto.plants.mismatch import PROFILES, MismatchProfile, load_profile
 
 ARMATURE = [0.7, 1.35, 0.12, 0.03, 0.03, 0.02]
 TORQUE = [104, 103, 35, 8, 6.5, 6.5]

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from topto.errors import PathError
+from topto.core.errors import PathError
 from topto.paths.cartesian import TOOL_DOWN, line
 from topto.paths.joint_file import joint_path
 

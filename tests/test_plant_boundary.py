@@ -10,8 +10,8 @@ import types
 import numpy as np
 import pytest
 
-from topto.errors import ToptoError
-from topto.pipeline import PlanConfig, plan
+from topto.core.errors import ToptoError
+from topto.app.plan import PlanConfig, plan
 from topto.plants.pinocchio_plant import PinocchioPlant
 from topto import hookimpl
 from topto.plugins import Registry
@@ -64,8 +64,8 @@ def registry():
 
 
 def _run(registry, tmp_path, **fields):
-    from topto.pipeline import resolve_limits
-    from topto.robot import load_robot
+    from topto.robots.limits import resolve_limits
+    from topto.robots.robot import load_robot
 
     config = PlanConfig(plant="guarded", mismatch="default", out=str(tmp_path), **fields)
     GUARD["acceleration"] = resolve_limits(load_robot(config.robot), config.velocity, config.acceleration,
@@ -102,8 +102,8 @@ def test_random_limits_and_grids_never_send_anything_over_a_limit(registry, tmp_
                                                                    acceleration, n, m, learner, path):
     """Limits scaled from the defaults and coarse grids, where sampling between grid
     columns is most likely to cross a limit."""
-    from topto.pipeline import resolve_limits
-    from topto.robot import load_robot
+    from topto.robots.limits import resolve_limits
+    from topto.robots.robot import load_robot
 
     limits = resolve_limits(load_robot("topto6"))
     received = _run(registry, tmp_path_factory.mktemp("case"), path=path, learner=learner, grid=(n, m),

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from topto.learners.dp import DPLearner
-from topto.mismatch import PROFILES, MismatchProfile
+from topto.plants.mismatch import PROFILES, MismatchProfile
 from topto.plants.mujoco_plant import MujocoPlant
 from topto.plants.pinocchio_plant import PinocchioPlant
 from topto.plants.pybullet_plant import PybulletPlant
@@ -154,7 +154,7 @@ def test_saved_urdf_is_what_pybullet_simulates(robot, trajectories, tmp_path):
 def test_pybullet_reads_the_original_urdfs_like_pinocchio():
     """topto gives PyBullet a URDF with Pinocchio's merged inertias; check that this rewrite hides
     nothing: PyBullet's own parse of the unmodified URDF gives the same rigid-body torques."""
-    from topto.robot import load_robot
+    from topto.robots.robot import load_robot
 
     rng = np.random.default_rng(0)
     for name in ("topto6", "iiwa"):
@@ -182,7 +182,7 @@ def test_pybullet_reads_the_original_urdfs_like_pinocchio():
     ({"mismatch": "nope"}, "unknown mismatch profile 'nope'"),
 ])
 def test_bad_simulator_options_are_one_line_errors(robot, sim, kwargs, message):
-    from topto.errors import ToptoError
+    from topto.core.errors import ToptoError
 
     with pytest.raises(ToptoError) as info:
         SIMULATORS[sim](robot, **kwargs)
@@ -194,8 +194,8 @@ def test_iiwa_and_panda_agree_across_backends():
 
     The three backends, ideal tracking, under ``none`` and ``default``: within 1e-6 of each limit."""
     from topto.paths.spline import SplinePath
-    from topto.robot import load_robot
-    from topto.trajectory import Trajectory
+    from topto.robots.robot import load_robot
+    from topto.core.trajectory import Trajectory
 
     for name in ("iiwa", "panda"):
         arm = load_robot(name)
@@ -252,8 +252,8 @@ def test_branched_prismatic_arm_agrees_across_backends(tmp_path):
     """Joint permutation, a prismatic joint starting at its lower limit (no limit constraint
     may act in either simulator), and a URDF with a <transmission>."""
     from topto.paths.spline import SplinePath
-    from topto.robot import load_robot
-    from topto.trajectory import Trajectory
+    from topto.robots.robot import load_robot
+    from topto.core.trajectory import Trajectory
 
     urdf = tmp_path / "branched.urdf"
     urdf.write_text(BRANCHED_URDF)
@@ -284,7 +284,7 @@ def test_branched_prismatic_arm_agrees_across_backends(tmp_path):
 def test_the_torque_ceiling_cuts_a_run_off_and_keeps_its_samples(robot, trajectories, sim):
     """A ceiling at the limit itself: the step-1 line (measured peak 1.003–1.01 on joint 2) is
     cut off at its first sample over, which is the last one kept."""
-    from topto.errors import DriveFault
+    from topto.core.errors import DriveFault
 
     traj = trajectories["line"]
     with SIMULATORS[sim](robot, mismatch="default", torque_limit=TORQUE, torque_ceiling=1.0) as plant:
@@ -300,7 +300,7 @@ def test_the_torque_ceiling_cuts_a_run_off_and_keeps_its_samples(robot, trajecto
 
 
 def test_a_cut_off_run_can_mark_and_go_on(tmp_path):
-    from topto.pipeline import PlanConfig, plan
+    from topto.app.plan import PlanConfig, plan
 
     result = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path), max_interactions=30,
                              plant_options={"torque_ceiling": 1.0, "on_trip": "mark"}))
@@ -310,7 +310,7 @@ def test_a_cut_off_run_can_mark_and_go_on(tmp_path):
 
 @pytest.mark.parametrize("value", [0.5, "high", True])
 def test_a_bad_torque_ceiling_is_a_one_line_error(robot, value):
-    from topto.errors import ToptoError
+    from topto.core.errors import ToptoError
 
     with pytest.raises(ToptoError, match="torque_ceiling must be a number in"):
         MujocoPlant(robot, torque_ceiling=value)

@@ -39,7 +39,7 @@ def venv(tmp_path_factory):
     subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(root)], check=True)
     bin_dir = root / "bin"
     # What installing topto gives: its console script, here running the venv's interpreter.
-    (bin_dir / "topto").write_text(f"#!{bin_dir / 'python'}\nfrom topto.cli import main\nmain()\n")
+    (bin_dir / "topto").write_text(f"#!{bin_dir / 'python'}\nfrom topto.app.cli import main\nmain()\n")
     (bin_dir / "topto").chmod(0o755)
     return root
 

@@ -8,8 +8,8 @@ import pytest
 from typer.testing import CliRunner
 
 from topto import hookimpl
-from topto.cli import app
-from topto.errors import BackendMissingError, UnknownNameError
+from topto.app.cli import app
+from topto.core.errors import BackendMissingError, UnknownNameError
 from topto.plugins import Registry
 
 
@@ -185,7 +185,7 @@ def test_every_plugin_the_readme_installs_is_discovered_by_topto_plugins():
     assert sorted(folders) == sorted(d for d in os.listdir(os.path.join(root, "plugins"))
                                      if os.path.isfile(os.path.join(root, "plugins", d, "pyproject.toml")))
     env = {k: v for k, v in os.environ.items() if k != "TOPTO_DISABLE_PLUGIN_AUTOLOAD"}
-    proc = subprocess.run([sys.executable, "-m", "topto.cli", "plugins", "--json"], capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "topto.app.cli", "plugins", "--json"], capture_output=True,
                           text=True, env=env)
     rows = {r["name"]: r for r in json.loads(proc.stdout)}
     import importlib.metadata as md

@@ -13,9 +13,9 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from topto.errors import ToptoError  # noqa: E402
+from topto.core.errors import ToptoError  # noqa: E402
 from topto.paths.spline import SplinePath  # noqa: E402
-from topto.trajectory import Trajectory  # noqa: E402
+from topto.core.trajectory import Trajectory  # noqa: E402
 
 # derandomize: the same examples on every run (CI must not find a new failure by chance).
 SETTINGS = settings(max_examples=60, deadline=None, derandomize=True,
@@ -137,8 +137,8 @@ TOML_TEXT = st.builds(_toml, st.dictionaries(TOML_KEYS, TOML_VALUES, max_size=5)
 @READER
 @given(st.one_of(st.binary(max_size=300), TOML_TEXT.map(str.encode)))
 def test_mismatch_profiles_and_plan_files_of_any_bytes(tmp_path, data):
-    from topto.config import load_config
-    from topto.mismatch import load_profile
+    from topto.app.config import load_config
+    from topto.plants.mismatch import load_profile
 
     target = tmp_path / "file.toml"
     target.write_bytes(data)
@@ -199,7 +199,7 @@ URDF_TEXT = st.one_of(
 @READER
 @given(st.one_of(st.binary(max_size=200), URDF_TEXT.map(str.encode)))
 def test_urdf_files_of_any_bytes(tmp_path, data):
-    from topto.robot import Robot
+    from topto.robots.robot import Robot
 
     target = tmp_path / "robot.urdf"
     target.write_bytes(data)
@@ -215,7 +215,7 @@ def test_urdf_files_of_any_bytes(tmp_path, data):
 @given(st.binary(max_size=300))
 def test_run_configurations_of_any_bytes(tmp_path, data):
     """``plan.json`` read by --resume."""
-    from topto.pipeline import resume_config
+    from topto.app.plan import resume_config
 
     (tmp_path / "plan.json").write_bytes(data)
     try:
@@ -236,8 +236,8 @@ def test_run_configurations_of_any_fields(tmp_path, data):
     read as ``topto plan --resume`` reads it: resume_config, then the check of every field."""
     import dataclasses
 
-    from topto.config import check_plan_fields
-    from topto.pipeline import PLAN_SCHEMA, PlanConfig, resume_config
+    from topto.app.config import check_plan_fields
+    from topto.app.plan import PLAN_SCHEMA, PlanConfig, resume_config
 
     keys = st.sampled_from([f.name for f in dataclasses.fields(PlanConfig)])
     config = data.draw(st.dictionaries(keys, _JSON, max_size=4))
@@ -254,7 +254,7 @@ def test_report_on_a_summary_of_any_bytes(tmp_path, data):
     """``topto report DIR``: figures drawn from its files, or one line."""
     from typer.testing import CliRunner
 
-    from topto.cli import app
+    from topto.app.cli import app
 
     (tmp_path / "summary.json").write_bytes(data)
     result = CliRunner().invoke(app, ["report", str(tmp_path)])

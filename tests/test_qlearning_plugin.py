@@ -16,9 +16,9 @@ pytest.importorskip("topto_qlearning", reason="plugins/topto-qlearning is not in
 
 from topto_qlearning.learner import QLearner, QState
 
-from topto.errors import ConfigError, LearningError
+from topto.core.errors import ConfigError, LearningError
 from topto.learners.dp import DPLearner
-from topto.problem import build_problem
+from topto.core.problem import build_problem
 
 
 def _check_path(problem, result):
@@ -144,7 +144,7 @@ def test_keeps_the_learner_contract():
 
 def test_plan_runs_through_the_entry_point(monkeypatch, tmp_path):
     from topto import plugins
-    from topto.cli import app
+    from topto.app.cli import app
 
     monkeypatch.delenv(plugins.DISABLE_AUTOLOAD_ENV, raising=False)
     monkeypatch.setattr(plugins, "_REGISTRY", None)

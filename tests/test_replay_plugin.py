@@ -18,13 +18,13 @@ pytest.importorskip("topto_replay", reason="the replay plugin is not installed (
 
 from topto_replay.log import read_torque_log  # noqa: E402
 
-from topto.errors import MeasurementPending, PlantError, ToptoError  # noqa: E402
+from topto.core.errors import MeasurementPending, PlantError, ToptoError  # noqa: E402
 
 
 def topto(*args):
     """The command line in a process of its own, with installed plugins (tests load built-ins only)."""
     env = {k: v for k, v in os.environ.items() if k != "TOPTO_DISABLE_PLUGIN_AUTOLOAD"}
-    return subprocess.run([sys.executable, "-m", "topto.cli", *args], capture_output=True, text=True, env=env)
+    return subprocess.run([sys.executable, "-m", "topto.app.cli", *args], capture_output=True, text=True, env=env)
 
 
 def test_plan_waits_for_each_log_and_resume_goes_on_to_a_violation_free_run(tmp_path):
@@ -142,7 +142,7 @@ def test_a_log_of_another_trajectory_is_refused(robot, tmp_path):
     """Logged positions far from the reference: the log does not belong to this trajectory."""
     from topto_replay.plant import ReplayPlant
 
-    from topto.rundir import write_csv
+    from topto.core.files import write_csv
     from topto.testing import demo_trajectory
 
     trajectory = demo_trajectory(robot)
@@ -180,7 +180,7 @@ def test_a_relative_exchange_dir_is_found_by_resume_from_elsewhere(tmp_path):
     assert first.returncode == 3 and os.path.isfile(run / "cell" / "run-000" / "trajectory.csv")
     env = {k: v for k, v in os.environ.items() if k != "TOPTO_DISABLE_PLUGIN_AUTOLOAD"}
     for args in (["replay-answer", "../run"], ["plan", "--resume", "../run"]):
-        proc = subprocess.run([sys.executable, "-m", "topto.cli", *args], capture_output=True, text=True,
+        proc = subprocess.run([sys.executable, "-m", "topto.app.cli", *args], capture_output=True, text=True,
                               env=env, cwd=elsewhere)
         assert proc.returncode in (0, 3), proc.stderr
     assert os.path.isfile(run / "cell" / "run-000" / "torques.csv")

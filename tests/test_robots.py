@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from topto.errors import RobotError, UnknownNameError
-from topto.robot import Robot, load_robot
+from topto.core.errors import RobotError, UnknownNameError
+from topto.robots.robot import Robot, load_robot
 from topto.robots import PAPER_TORQUE, bundled_urdf, resolve_package_uris
 
 
@@ -85,7 +85,7 @@ def test_torque_limits_bind_at_step1_on_the_paper_paths(case, request, robot):
 def test_plant_torque_includes_the_drives_armature(robot):
     from topto.plants.pinocchio_plant import PinocchioPlant
     from topto.paths.spline import SplinePath
-    from topto.trajectory import Trajectory
+    from topto.core.trajectory import Trajectory
 
     s = np.linspace(0, 1, 11)
     q0 = np.array([0.1, 0.3, 0.9, 0.0, 0.37, -0.1])

@@ -5,15 +5,15 @@ from __future__ import annotations
 
 import pytest
 
-from topto.pipeline import resolve_limits
-from topto.safety import SafetyError, check_before_execution
+from topto.robots.limits import resolve_limits
+from topto.core.safety import SafetyError, check_before_execution
 from topto.testing import demo_trajectory
 
 KINDS = ("position", "velocity", "acceleration")
 
 
 def _sample_with(sample, kind: str, joint: int, value: float, k: int):
-    from topto.trajectory import TrajectorySample
+    from topto.core.trajectory import TrajectorySample
 
     arrays = {"position": sample.q.copy(), "velocity": sample.qd.copy(), "acceleration": sample.qdd.copy()}
     arrays[kind][k, joint] = value

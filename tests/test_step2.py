@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from topto import hookimpl
-from topto.errors import ConfigError, PlantError
-from topto.marking import PaperMarking, find_violations
-from topto.measurement import Measurement
-from topto.pipeline import PlanConfig, plan
+from topto.core.errors import ConfigError, PlantError
+from topto.updates.marking import PaperMarking, find_violations
+from topto.core.measurement import Measurement
+from topto.app.plan import PlanConfig, plan
 from topto.plants.base import Plant
 from topto.plugins import Registry
 from topto.learners.dp import DPLearner
@@ -195,7 +195,7 @@ class _BadMarking(PaperMarking):
 
 def test_a_bad_marking_plugin_is_answered_and_the_run_kept(tmp_path):
     reg = _registry_with("register_markings", "bad", _BadMarking)
-    from topto.errors import ConfigError
+    from topto.core.errors import ConfigError
 
     with pytest.raises(ConfigError, match=r"marking 'bad' returned a bool array of shape \(3, 3\)"):
         plan(PlanConfig(path="cosine", learner="dp", marking="bad", torque=LOOP_TORQUE["pinocchio"], out=str(tmp_path)),
@@ -235,8 +235,8 @@ def test_a_verification_run_over_a_limit_sends_the_loop_back_to_marking(tmp_path
 
 def test_a_median_filter_ignores_a_single_sample_spike_and_keeps_a_real_excursion(line_problem, line_path):
     from topto.learners.dp import DPLearner
-    from topto.marking import find_violations
-    from topto.measurement import Measurement
+    from topto.updates.marking import find_violations
+    from topto.core.measurement import Measurement
 
     trajectory = DPLearner().learn(line_problem).trajectory(line_problem, line_path)
     t = np.arange(0, trajectory.duration, 1e-3)
@@ -263,7 +263,7 @@ def test_a_torque_margin_keeps_the_final_run_that_far_below_the_limits(tmp_path)
 
 
 def test_ctrl_c_in_the_loop_keeps_the_runs_and_says_how_to_go_on(tmp_path):
-    from topto.errors import Interrupted
+    from topto.core.errors import Interrupted
 
     def stop_after_first(record):
         if record["k"] == 0:

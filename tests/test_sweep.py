@@ -14,11 +14,11 @@ import time
 import pytest
 from typer.testing import CliRunner
 
-from topto.cli import app
-from topto.errors import ConfigError
-from topto.pipeline import PlanConfig, plan
-from topto.sweep import figures_by_case as _table
-from topto.sweep import load_sweep, run_sweep
+from topto.app.cli import app
+from topto.core.errors import ConfigError
+from topto.app.plan import PlanConfig, plan
+from topto.app.sweep import figures_by_case as _table
+from topto.app.sweep import load_sweep, run_sweep
 
 SWEEP = """
 [axes]
@@ -93,7 +93,7 @@ def test_a_failing_case_is_recorded_and_the_others_run(tmp_path):
 
 def test_a_sweep_killed_mid_way_resumes_keeping_the_finished_cases(sequential, sweep_file, tmp_path):
     out = str(tmp_path / "out")
-    proc = subprocess.Popen([sys.executable, "-m", "topto.cli", "sweep", sweep_file, "--out", out, "--workers", "1"],
+    proc = subprocess.Popen([sys.executable, "-m", "topto.app.cli", "sweep", sweep_file, "--out", out, "--workers", "1"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     cases = os.path.join(out, "cases")
     end = time.monotonic() + 120
@@ -186,8 +186,8 @@ def _worker_view() -> dict:
 
 
 def test_ctrl_c_stops_the_sweep_not_only_its_case(tmp_path, sweep_file, monkeypatch):
-    import topto.pipeline
-    from topto.errors import Interrupted
+    import topto.app.plan
+    from topto.core.errors import Interrupted
 
     started = []
 
@@ -195,7 +195,7 @@ def test_ctrl_c_stops_the_sweep_not_only_its_case(tmp_path, sweep_file, monkeypa
         started.append(config.out)
         raise Interrupted("interrupted by the user")
 
-    monkeypatch.setattr(topto.pipeline, "plan", interrupted)
+    monkeypatch.setattr(topto.app.plan, "plan", interrupted)
     with pytest.raises(Interrupted):
         run_sweep(load_sweep(sweep_file), str(tmp_path / "out"), workers=0)
     assert len(started) == 1

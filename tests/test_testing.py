@@ -9,7 +9,7 @@ import pytest
 
 from topto.learners.base import Learner, LearnResult
 from topto.learners.dp import DPLearner
-from topto.measurement import Measurement
+from topto.core.measurement import Measurement
 from topto.paths.spline import SplinePath
 from topto.plants.base import SimulatedPlant
 from topto.plants.pinocchio_plant import PinocchioPlant

@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from topto.constraints import KinematicConstraints
-from topto.errors import ConfigError, LearningError
+from topto.core.constraints import KinematicConstraints
+from topto.core.errors import ConfigError, LearningError
 from topto.learners.dp import DPLearner
 from topto.learners.topto_sarsa_plus import ToptoSarsaPlusLearner
-from topto.problem import build_problem
+from topto.core.problem import build_problem
 
 hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from topto.paths.spline import SplinePath
-from topto.trajectory import Trajectory
+from topto.core.trajectory import Trajectory
 
 
 @pytest.fixture

@@ -7,29 +7,29 @@ from __future__ import annotations
 
 import importlib
 
-from .errors import ToptoError
-from .hookspecs import hookimpl
+from topto.core.errors import ToptoError
+from topto.plugins.hookspecs import hookimpl
 
 __version__ = "0.1.0"
 
 _LAZY = {
-    "PhaseGrid": "topto.grid",
-    "Trajectory": "topto.trajectory",
-    "TrajectorySample": "topto.trajectory",
-    "Measurement": "topto.measurement",
-    "Path": "topto.paths.base",
+    "PhaseGrid": "topto.core.grid",
+    "Trajectory": "topto.core.trajectory",
+    "TrajectorySample": "topto.core.trajectory",
+    "Measurement": "topto.core.measurement",
+    "Path": "topto.core.path",
     "Plant": "topto.plants.base",
     "Learner": "topto.learners.base",
     "LearnResult": "topto.learners.base",
-    "ConstraintSet": "topto.constraints",
-    "KinematicConstraints": "topto.constraints",
-    "PhaseProblem": "topto.problem",
-    "build_problem": "topto.problem",
-    "Robot": "topto.robot",
-    "load_robot": "topto.robot",
+    "ConstraintSet": "topto.core.constraints",
+    "KinematicConstraints": "topto.core.constraints",
+    "PhaseProblem": "topto.core.problem",
+    "build_problem": "topto.core.problem",
+    "Robot": "topto.robots.robot",
+    "load_robot": "topto.robots.robot",
     "RobotSpec": "topto.robots",
-    "PlanConfig": "topto.pipeline",
-    "plan": "topto.pipeline",
+    "PlanConfig": "topto.app.plan",
+    "plan": "topto.app.plan",
     "get_registry": "topto.plugins",
 }
 

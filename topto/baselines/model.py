@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..constraints import LIMIT_MARGIN, KinematicConstraints, LinearRows, sdd_bounds, validate_limits
-from ..errors import ConfigError, LearningError
-from ..robot import inverse_dynamics
+from topto.core.constraints import LIMIT_MARGIN, KinematicConstraints, LinearRows, sdd_bounds, validate_limits
+from topto.core.errors import ConfigError, LearningError
+from topto.robots.robot import inverse_dynamics
 
 __all__ = ["TorqueConstraints", "BaselineResult", "run_baseline", "BASELINES"]
 
@@ -182,8 +182,8 @@ def run_baseline(name: str, path, limits: dict, model, grid: tuple[int, int], *,
 
 
 def _dp_torque(path, limits, model, grid, coulomb) -> BaselineResult:
-    from ..learners.dp import DPLearner
-    from ..problem import build_problem
+    from topto.learners.dp import DPLearner
+    from topto.core.problem import build_problem
 
     t0 = time.perf_counter()
     constraints = TorqueConstraints(path, limits["velocity"], limits["acceleration"], model=model,
@@ -197,8 +197,8 @@ def _dp_torque(path, limits, model, grid, coulomb) -> BaselineResult:
 def _oracle(path, limits, dynamics, grid, iterations: int = 3) -> BaselineResult:
     """dp with the plant's true dynamics: its perturbed model, Coulomb and viscous friction and
     sensor bias; the viscous bound is re-centred on the previous solution's ṡ each iteration."""
-    from ..learners.dp import DPLearner
-    from ..problem import build_problem
+    from topto.learners.dp import DPLearner
+    from topto.core.problem import build_problem
 
     t0 = time.perf_counter()
     kinematic = KinematicConstraints(path, limits["velocity"], limits["acceleration"])
@@ -240,7 +240,7 @@ def _ni(path, limits, model, coulomb, points: int = NI_POINTS) -> BaselineResult
     backward one. The result is joined by constant s̈ (dx/ds = 2 s̈ per step), checked every
     0.1 ms against the model, and integrated again with shrunk limits while it overshoots.
     """
-    from ..trajectory import Trajectory
+    from topto.core.trajectory import Trajectory
 
     t0 = time.perf_counter()
     s_pts = np.linspace(0.0, 1.0, points)
@@ -312,7 +312,7 @@ def _toppra(path, limits, model, n: int, coulomb) -> BaselineResult:
         import toppra.constraint
     except ImportError:
         raise ConfigError("the toppra baseline needs the toppra package: pip install toppra") from None
-    from ..trajectory import Trajectory
+    from topto.core.trajectory import Trajectory
 
     toppra.setup_logging("WARNING")
     data = model.createData()

@@ -1,5 +1,5 @@
 """Learners: find the minimum-time path on the phase-plane grid."""
 
-from .base import Learner, LearnResult
+from topto.learners.base import Learner, LearnResult
 
 __all__ = ["Learner", "LearnResult"]

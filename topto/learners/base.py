@@ -8,8 +8,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..problem import PhaseProblem
-from ..trajectory import Trajectory
+from topto.core.problem import PhaseProblem
+from topto.core.trajectory import Trajectory
 
 __all__ = ["Learner", "LearnResult", "Progress", "reachable_column"]
 
@@ -95,6 +95,6 @@ def reachable_column(problem: PhaseProblem) -> int:
     ``N − 1`` means the goal column is reached (not necessarily the goal state); a
     learner can check it before spending episodes on a problem with no trajectory.
     """
-    from . import _kernels as K
+    from topto.learners import _kernels as K
 
     return int(K._forward_reach(problem.actions.lo, problem.actions.hi, problem.feasible))

@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 
-from ..errors import LearningError
-from ..problem import PhaseProblem
-from . import _kernels
-from .base import Learner, LearnResult
+from topto.core.errors import LearningError
+from topto.core.problem import PhaseProblem
+from topto.learners import _kernels
+from topto.learners.base import Learner, LearnResult
 
 __all__ = ["DPLearner", "unreachable_message"]
 

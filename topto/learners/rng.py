@@ -15,18 +15,9 @@ Same seed, same numbers, on every machine.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
-# Compiled kernels go to the user's cache, not next to this file: an installed
-# (non-editable) topto would otherwise leave a __pycache__ folder in site-packages
-# that pip does not remove and that shadows a later editable install. Effective
-# only when numba is first imported here; NUMBA_CACHE_DIR set by the user wins.
-os.environ.setdefault("NUMBA_CACHE_DIR", os.path.join(
-    os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "topto", "numba"))
-
-from numba import njit  # noqa: E402
+from topto.core.jit import njit
 
 __all__ = ["seed_state", "next_u64", "uniform", "randint"]
 

@@ -20,11 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError, LearningError
-from ..problem import PhaseProblem
-from . import _kernels as K
-from .base import Learner, LearnResult, reachable_column
-from .dp import unreachable_message
+from topto.core.errors import ConfigError, LearningError
+from topto.core.problem import PhaseProblem
+from topto.learners import _kernels as K
+from topto.learners.base import Learner, LearnResult, reachable_column
+from topto.learners.dp import unreachable_message
 
 __all__ = ["SarsaLearner", "SarsaState"]
 

@@ -11,8 +11,8 @@ Differences from classical SARSA (paper Sec. IV-A):
 
 from __future__ import annotations
 
-from . import _kernels as K
-from .sarsa import SarsaLearner
+from topto.learners import _kernels as K
+from topto.learners.sarsa import SarsaLearner
 
 __all__ = ["ToptoSarsaLearner"]
 

@@ -18,8 +18,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import PathError
-from .spline import SplinePath
+from topto.core.errors import PathError
+from topto.paths.spline import SplinePath
 
 __all__ = ["CartesianPath", "line", "cosine", "TOOL_DOWN", "LINE_START", "LINE_END"]
 
@@ -35,7 +35,7 @@ class CartesianPath(SplinePath):
     """The joint path of a robot's tool frame following ``points(s)`` at a fixed rotation.
 
     Args:
-        robot: A loaded :class:`~topto.robot.Robot`.
+        robot: A loaded :class:`~topto.robots.robot.Robot`.
         points: ``points(s) -> (K, 3)`` tool positions [m] in the base frame.
         rotation: Tool frame rotation matrix (3, 3), fixed along the path.
         samples: IK points along s (≥ 6).
@@ -44,7 +44,7 @@ class CartesianPath(SplinePath):
 
     def __init__(self, robot, points: Callable[[np.ndarray], np.ndarray], rotation=TOOL_DOWN,
                  *, samples: int = 1001, name: str = "cartesian"):
-        from ..robot import IKFailure
+        from topto.robots.robot import IKFailure
 
         if samples < 6:
             raise PathError(f"a Cartesian path needs at least 6 IK samples, got {samples}")
@@ -73,7 +73,7 @@ class CartesianPath(SplinePath):
                                 f"(at or near a singularity or the workspace boundary)")
             guess = q[k]
         super().__init__(s, q, robot.joint_names, name=name)
-        from .joint_file import check_within_limits
+        from topto.paths.joint_file import check_within_limits
 
         check_within_limits(self, robot, f"{name} path")
         self.robot = robot

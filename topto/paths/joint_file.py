@@ -19,8 +19,8 @@ import os
 
 import numpy as np
 
-from ..errors import PathError, read_text
-from .spline import SplinePath
+from topto.core.errors import PathError, read_text
+from topto.paths.spline import SplinePath
 
 __all__ = ["joint_path", "read_waypoints"]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import make_interp_spline
 
-from .base import Path, PathDerivatives, check_s
+from topto.core.path import Path, PathDerivatives, check_s
 
 __all__ = ["SplinePath"]
 

@@ -6,10 +6,10 @@ import abc
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..measurement import Measurement
-from ..mismatch import Perturbation, load_profile
-from ..trajectory import Trajectory
+from topto.core.errors import ConfigError
+from topto.core.measurement import Measurement
+from topto.plants.mismatch import Perturbation, load_profile, perturbed_model
+from topto.core.trajectory import Trajectory
 
 __all__ = ["Plant", "SimulatedPlant", "realise_mismatch", "check_period_and_seed"]
 
@@ -22,7 +22,7 @@ class Plant(abc.ABC):
 
     topto creates a plant as ``factory(robot=…, control_period=…, seed=…, …)``
     and passes only the keywords the factory accepts; simulated plants also take
-    ``mismatch`` (a profile name, file or :class:`~topto.mismatch.MismatchProfile`)
+    ``mismatch`` (a profile name, file or :class:`~topto.plants.mismatch.MismatchProfile`)
     and ``torque_limit`` / ``velocity_limit`` (per joint, to realise relative profiles).
     """
 
@@ -99,8 +99,6 @@ class SimulatedPlant(Plant):
     def true_dynamics(self) -> dict:
         """What the plant really is, for the oracle: ``model`` (the perturbed Pinocchio model,
         rotor inertia included), ``coulomb`` [N·m], ``viscous`` [N·m·s/rad], ``bias`` [N·m]."""
-        from .pinocchio_plant import perturbed_model
-
         p = self.perturbation
         return {"model": perturbed_model(self.robot, p), "coulomb": np.asarray(p.coulomb, float),
                 "viscous": np.asarray(p.damping, float), "bias": np.asarray(p.bias, float)}

@@ -23,9 +23,9 @@ import os
 
 import numpy as np
 
-from ..errors import RobotError, first_line
-from ..mismatch import PAYLOAD_RADIUS
-from .servo import ServoPlant
+from topto.core.errors import RobotError, first_line
+from topto.plants.mismatch import PAYLOAD_RADIUS
+from topto.plants.servo import ServoPlant
 
 __all__ = ["MujocoPlant"]
 
@@ -144,7 +144,7 @@ class MujocoPlant(ServoPlant):
 
     def save_model(self, directory: str) -> list[str]:
         """The compiled model as MJCF (mismatch applied), loadable by MuJoCo alone."""
-        from ..rundir import atomic_write
+        from topto.core.files import atomic_write
 
         target = os.path.join(directory, "plant_model.xml")
         atomic_write(target, self._spec.to_xml())

@@ -8,41 +8,15 @@ follow the reference exactly, plus friction and the torque sensor's bias and noi
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 
-from ..measurement import Measurement
-from ..mismatch import PAYLOAD_RADIUS, Perturbation
-from ..robot import inverse_dynamics
-from ..trajectory import Trajectory
-from .base import SimulatedPlant, check_period_and_seed, realise_mismatch
+from topto.core.measurement import Measurement
+from topto.plants.mismatch import perturbed_model
+from topto.robots.robot import inverse_dynamics
+from topto.core.trajectory import Trajectory
+from topto.plants.base import SimulatedPlant, check_period_and_seed, realise_mismatch
 
-__all__ = ["PinocchioPlant", "perturbed_model"]
-
-
-def perturbed_model(robot, perturbation: Perturbation):
-    """A copy of the robot's Pinocchio model with the perturbation's inertial changes.
-
-    Each joint's body (everything rigidly attached to it) has its mass scaled by
-    ``mass_scale`` and its rotational inertia about its centre of mass by
-    ``inertia_scale``; the payload is a solid sphere at the tool frame plus
-    ``payload_offset``; the rotor inertia is the perturbation's armature.
-    """
-    import pinocchio as pin
-
-    model = copy.deepcopy(robot.model)
-    for k in range(1, model.njoints):
-        ine = model.inertias[k]
-        model.inertias[k] = pin.Inertia(ine.mass * perturbation.mass_scale[k - 1], ine.lever,
-                                        ine.inertia * perturbation.inertia_scale[k - 1])
-    if perturbation.payload > 0:
-        frame = model.frames[robot.tool_id]
-        centre = frame.placement.act(np.asarray(perturbation.payload_offset, dtype=float))
-        sphere = pin.Inertia.FromSphere(perturbation.payload, PAYLOAD_RADIUS)
-        model.inertias[frame.parentJoint] += pin.SE3(np.eye(3), centre).act(sphere)
-    model.armature = np.asarray(perturbation.armature, dtype=float)
-    return model
+__all__ = ["PinocchioPlant"]
 
 
 class PinocchioPlant(SimulatedPlant):
@@ -52,7 +26,7 @@ class PinocchioPlant(SimulatedPlant):
     one sample per control period, at the reference (the tracking is perfect).
 
     Args:
-        robot: A loaded :class:`~topto.robot.Robot`.
+        robot: A loaded :class:`~topto.robots.robot.Robot`.
         control_period: Sample period [s].
         seed: Seed of the sensor noise (one stream per execution).
         mismatch: Mismatch profile (name, TOML file or object); ``none``: the nominal model.
@@ -94,7 +68,7 @@ class PinocchioPlant(SimulatedPlant):
         """The perturbed inertias, rotor inertia and friction as JSON."""
         import os
 
-        from ..rundir import write_json
+        from topto.core.files import write_json
 
         m = self._model
         bodies = [{"joint": m.names[k], "mass": float(m.inertias[k].mass),

@@ -3,7 +3,7 @@
 PyBullet loads a URDF that topto writes from the robot's own: the same joints,
 origins and axes, with each moving joint's link carrying the inertia of
 everything rigidly attached to it, perturbed by the mismatch profile exactly as
-:func:`~topto.plants.pinocchio_plant.perturbed_model` does (payload included), so
+:func:`~topto.plants.mismatch.perturbed_model` does (payload included), so
 the three simulated plants share one realisation. What topto changes, and why:
 
 - PyBullet's defaults are undone: gravity is set (it starts at zero); the velocity
@@ -35,10 +35,10 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from .._cio import c_output_silenced
-from ..errors import RobotError
-from .pinocchio_plant import perturbed_model
-from .servo import ServoPlant
+from topto.core.cio import c_output_silenced
+from topto.core.errors import RobotError
+from topto.plants.mismatch import perturbed_model
+from topto.plants.servo import ServoPlant
 
 __all__ = ["PybulletPlant", "plant_urdf"]
 
@@ -199,7 +199,7 @@ class PybulletPlant(ServoPlant):
 
     def save_model(self, directory: str) -> list[str]:
         """The URDF PyBullet simulates (mismatch applied), with rotor inertia and friction noted in it."""
-        from ..rundir import atomic_write
+        from topto.core.files import atomic_write
 
         p = self.perturbation
         note = ("<!-- Written by topto's pybullet plant: load with useFixedBase=True and "

@@ -24,11 +24,11 @@ import abc
 
 import numpy as np
 
-from ..errors import ConfigError, DriveFault, PlantError
-from ..measurement import Measurement
-from ..robot import inverse_dynamics
-from ..trajectory import Trajectory
-from .base import SimulatedPlant, check_period_and_seed, realise_mismatch
+from topto.core.errors import ConfigError, DriveFault, PlantError
+from topto.core.measurement import Measurement
+from topto.robots.robot import inverse_dynamics
+from topto.core.trajectory import Trajectory
+from topto.plants.base import SimulatedPlant, check_period_and_seed, realise_mismatch
 
 __all__ = ["ServoPlant", "TRACKING_MODES", "DIVERGED"]
 
@@ -49,7 +49,7 @@ class ServoPlant(SimulatedPlant):
     """A simulated arm with a mismatch profile, tracked by a servo or by exact inverse dynamics.
 
     Args:
-        robot: A loaded :class:`~topto.robot.Robot` (its URDF is simulated).
+        robot: A loaded :class:`~topto.robots.robot.Robot` (its URDF is simulated).
         control_period: Servo and measurement period [s] (1 ms in the paper).
         seed: Seed of the torque-sensor noise (one stream per execution).
         mismatch: Mismatch profile (name, TOML file or object); ``none``: the nominal model.

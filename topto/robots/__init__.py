@@ -11,10 +11,10 @@ import re
 from dataclasses import dataclass
 from pathlib import Path as FsPath
 
-from ..errors import RobotError
+from topto.core.errors import RobotError, UnknownNameError
 
 __all__ = ["RobotSpec", "bundled_urdf", "pybullet_data_urdf", "resolve_package_uris",
-           "BUILTIN_ROBOTS", "PAPER_ACCELERATION", "PAPER_TORQUE", "TOPTO6_ARMATURE"]
+           "BUILTIN_ROBOTS", "builtin_robot", "PAPER_ACCELERATION", "PAPER_TORQUE", "TOPTO6_ARMATURE"]
 
 #: Paper Sec. V-A: joint acceleration limits ±[50, 42, 70, 80, 80, 80] rad/s².
 PAPER_ACCELERATION = (50.0, 42.0, 70.0, 80.0, 80.0, 80.0)
@@ -124,6 +124,18 @@ BUILTIN_ROBOTS = (
 
 
 _PACKAGE_URI = re.compile(r"package://([^/\"'<>\s]+)/([^\"'<>\s]*)")
+
+
+def builtin_robot(name: str) -> RobotSpec:
+    """The bundled robot ``name`` (plugin robots are looked up through the registry).
+
+    Raises:
+        UnknownNameError: not a bundled robot (with a "did you mean").
+    """
+    for spec in BUILTIN_ROBOTS:
+        if spec.name == name:
+            return spec
+    raise UnknownNameError("robot", name, [spec.name for spec in BUILTIN_ROBOTS])
 
 
 def _package_root(name: str, start: FsPath) -> FsPath | None:

@@ -27,8 +27,8 @@ import tempfile
 
 import numpy as np
 
-from ..errors import ToptoError
-from ..measurement import Measurement
+from topto.core.errors import ToptoError
+from topto.core.measurement import Measurement
 
 __all__ = ["ContractError", "check_plant", "check_learner", "check_path", "small_problem",
            "demo_trajectory", "LEARNER_STATUSES"]
@@ -52,9 +52,9 @@ def small_problem(n: int = 80, m: int = 100):
 
     Returns ``(problem, path)``; ``n × m`` grid (default 80×100, solved by dp in ms).
     """
-    from ..constraints import KinematicConstraints
-    from ..paths.spline import SplinePath
-    from ..problem import build_problem
+    from topto.core.constraints import KinematicConstraints
+    from topto.paths.spline import SplinePath
+    from topto.core.problem import build_problem
 
     s = np.linspace(0.0, 1.0, 21)
     q = np.column_stack([0.8 * np.sin(2.5 * s), 0.5 * (s - 0.4) ** 2, 0.3 * s])
@@ -64,16 +64,16 @@ def small_problem(n: int = 80, m: int = 100):
 
 
 def demo_trajectory(robot, *, amplitude: float = 0.05, speed: float = 0.3):
-    """A short, safe, grid-optimal trajectory for ``robot`` (a :class:`~topto.robot.Robot`).
+    """A short, safe, grid-optimal trajectory for ``robot`` (a :class:`~topto.robots.robot.Robot`).
 
     A joint-space spline through the middle of each joint's range, ± ``amplitude`` of
     the range, timed by dp under ``speed`` × the velocity limits and gentle
     accelerations (the robot's own, scaled by ``speed``, or 5 rad/s²). About 0.2–0.5 s.
     """
-    from ..constraints import KinematicConstraints
-    from ..learners.dp import DPLearner
-    from ..paths.spline import SplinePath
-    from ..problem import build_problem
+    from topto.core.constraints import KinematicConstraints
+    from topto.learners.dp import DPLearner
+    from topto.paths.spline import SplinePath
+    from topto.core.problem import build_problem
 
     lo = np.where(np.isfinite(robot.position_lower), robot.position_lower, -1.0)
     hi = np.where(np.isfinite(robot.position_upper), robot.position_upper, 1.0)
@@ -105,7 +105,7 @@ def check_plant(plant, trajectory=None, *, factory=None, robot=None, tracking_to
             need more). Catches zero, reversed or mis-scaled torques.
 
     Checks: ``name`` and ``control_period``; ``execute`` returns a
-    :class:`~topto.measurement.Measurement` whose arrays are float64 of shapes
+    :class:`~topto.core.measurement.Measurement` whose arrays are float64 of shapes
     ``(K,)``, ``(K, dof)``, with strictly increasing times that cover the trajectory
     the way ``topto plan`` requires (from within one period of 0 to its end, no gap
     over ``plant.max_sample_gap``), finite positions near the reference and torques
@@ -164,7 +164,7 @@ def _reference(trajectory, t):
 
 
 def _check_measurement(m, trajectory, period: float, max_gap, tolerance: float) -> None:
-    _require(isinstance(m, Measurement), "plant.execute returns a topto.measurement.Measurement")
+    _require(isinstance(m, Measurement), "plant.execute returns a topto.core.measurement.Measurement")
     dof = trajectory.path.dof
     for name, array, shape in (("t", m.t, (m.t.size,)), ("q", m.q, (m.t.size, dof)),
                                ("tau", m.tau, (m.t.size, dof))):
@@ -181,8 +181,8 @@ def _check_measurement(m, trajectory, period: float, max_gap, tolerance: float) 
 
 
 def _check_wrong_dof_refused(plant, trajectory) -> None:
-    from ..paths.spline import SplinePath
-    from ..trajectory import Trajectory
+    from topto.paths.spline import SplinePath
+    from topto.core.trajectory import Trajectory
 
     dof = trajectory.path.dof + 1
     q = np.zeros((3, dof))
@@ -217,7 +217,7 @@ def check_learner(factory, *, tolerance: float = 0.05, seed: int = 3, max_episod
     seed gives the same path; ``params()`` is JSON-ready; continuing from the result's
     ``state`` after a state of its path is marked gives a path that avoids it.
     """
-    from ..learners.dp import DPLearner
+    from topto.learners.dp import DPLearner
 
     problem, path = problem if problem is not None else small_problem()
     learner = _make_learner(factory, seed, max_episodes)
@@ -243,7 +243,7 @@ def check_learner(factory, *, tolerance: float = 0.05, seed: int = 3, max_episod
 
 
 def _make_learner(factory, seed, max_episodes):
-    from ..learners.base import Learner
+    from topto.learners.base import Learner
 
     try:
         params = inspect.signature(factory).parameters
@@ -259,7 +259,7 @@ def _make_learner(factory, seed, max_episodes):
 
 
 def _check_result(result, problem) -> None:
-    from ..learners.base import LearnResult
+    from topto.learners.base import LearnResult
 
     _require(isinstance(result, LearnResult), "learn returns a topto.learners.base.LearnResult")
     _require(result.status in LEARNER_STATUSES, f"status is one of {LEARNER_STATUSES}, got {result.status!r}")
@@ -292,7 +292,7 @@ def _check_result(result, problem) -> None:
 
 # Paths -------------------------------------------------------------------------------------
 def check_path(path, *, robot=None, samples: int = 201, tolerance: float = 1e-4):
-    """Check ``path`` keeps the :class:`~topto.paths.base.Path` contract.
+    """Check ``path`` keeps the :class:`~topto.core.path.Path` contract.
 
     Args:
         path: The path under test.
@@ -307,9 +307,9 @@ def check_path(path, *, robot=None, samples: int = 201, tolerance: float = 1e-4)
     a spline's knots are allowed); ``describe()`` JSON-ready; s outside [0, 1]
     is refused with a ValueError.
     """
-    from ..paths.base import Path
+    from topto.core.path import Path
 
-    _require(isinstance(path, Path), "a path is a topto.paths.base.Path")
+    _require(isinstance(path, Path), "a path is a topto.core.path.Path")
     _require(isinstance(path.dof, int) and path.dof > 0 and len(path.joint_names) == path.dof,
              "path.dof > 0 and len(path.joint_names) == path.dof")
     s = np.linspace(0.0, 1.0, samples)
@@ -357,7 +357,7 @@ def _json_ready(value, what: str) -> None:
 
 def __getattr__(name):     # the pytest base classes, without importing pytest for the checks
     if name in ("PlantContract", "LearnerContract", "PathContract"):
-        from . import suites
+        from topto.testing import suites
 
         return getattr(suites, name)
     raise AttributeError(f"module 'topto.testing' has no attribute {name!r}")

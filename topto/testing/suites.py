@@ -3,7 +3,7 @@
 ::
 
     import pytest
-    from topto.robot import load_robot
+    from topto.robots.robot import load_robot
     from topto.testing import PlantContract
 
     class TestMyPlant(PlantContract):
@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import pytest
 
-from . import check_learner, check_path, check_plant
+from topto.testing import check_learner, check_path, check_plant
 
 __all__ = ["PlantContract", "LearnerContract", "PathContract"]
 

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from topto.errors import LearningError
+from topto.core.errors import LearningError
 from topto.learners.base import Learner, LearnResult
 
 

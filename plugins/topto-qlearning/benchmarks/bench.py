@@ -18,11 +18,11 @@ import numpy as np
 from topto_qlearning import _kernels
 from topto_qlearning.learner import QLearner
 
-from topto.constraints import KinematicConstraints
+from topto.core.constraints import KinematicConstraints
 from topto.learners.dp import DPLearner
 from topto.paths.cartesian import cosine, line
-from topto.problem import build_problem
-from topto.robot import load_robot
+from topto.core.problem import build_problem
+from topto.robots.robot import load_robot
 from topto.robots import PAPER_ACCELERATION
 
 GRIDS = {"line": (line, 350, 500), "cosine": (cosine, 550, 500)}

@@ -55,7 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from topto.errors import ConfigError, LearningError
+from topto.core.errors import ConfigError, LearningError
 from topto.learners.base import Learner, LearnResult, reachable_column
 
 from . import _kernels as K

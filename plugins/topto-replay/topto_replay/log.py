@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from topto.errors import PlantError, read_text
+from topto.core.errors import PlantError, read_text
 
 __all__ = ["read_torque_log"]
 
@@ -18,7 +18,7 @@ def read_torque_log(path: str, joint_names, duration: float, max_gap_s: float, t
 
     Samples before 0 or after ``duration`` + one period are left out (and counted):
     they are the robot waiting or holding, not the trajectory. Every problem is a
-    one-line :class:`~topto.errors.PlantError` naming the file and what is wrong:
+    one-line :class:`~topto.core.errors.PlantError` naming the file and what is wrong:
     missing columns, non-numbers, NaN, times that do not increase or look like
     milliseconds, a log that does not cover ``[0, duration]`` or has a gap over
     ``max_gap_s``, torques over 20× ``torque_limit`` (wrong unit). A byte-order mark,

@@ -3,7 +3,7 @@
 For each run the plant writes the trajectory to a folder and waits for the
 measured-torque log the user records on the robot; it checks the log and hands
 it to the interaction loop as the measurement. When the log is not there (after
-``wait_s``), the run stops with :class:`~topto.errors.MeasurementPending` and
+``wait_s``), the run stops with :class:`~topto.core.errors.MeasurementPending` and
 ``topto plan --resume DIR`` goes on once the file is written.
 
 Files, in ``<run directory>/replay/run-<k>/`` (k = 000 is step 1's trajectory):
@@ -14,7 +14,7 @@ Files, in ``<run directory>/replay/run-<k>/`` (k = 000 is step 1's trajectory):
     (and q̇, q̈ if your controller takes feedforward) to the robot at that period.
 ``timelaw.csv`` (written by topto)
     ``s, sd``: the time law at the grid columns, the exact trajectory the samples
-    come from (with the path, it rebuilds :class:`~topto.trajectory.Trajectory`).
+    come from (with the path, it rebuilds :class:`~topto.core.trajectory.Trajectory`).
 ``torques.csv`` (written by you)
     The log of that run: a header, then one row per sample, comma-separated:
     ``t`` [s] from the first setpoint, ``tau_<joint>`` [N·m] for every joint (the
@@ -39,10 +39,11 @@ import time
 
 import numpy as np
 
-from topto.errors import ConfigError, MeasurementPending, PlantError
-from topto.measurement import Measurement
+from topto.core.errors import ConfigError, MeasurementPending, PlantError
+from topto.core.measurement import Measurement
 from topto.plants.base import Plant, check_period_and_seed
-from topto.rundir import atomic_write, csv_text, trajectory_columns, write_csv
+from topto.core.files import atomic_write, csv_text, write_csv
+from topto.runs.layout import trajectory_columns
 
 from .log import read_torque_log
 

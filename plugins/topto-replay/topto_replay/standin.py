@@ -14,8 +14,9 @@ import os
 
 import numpy as np
 
-from topto.errors import ConfigError, read_text
-from topto.rundir import csv_text, trajectory_columns, write_csv
+from topto.core.errors import ConfigError, read_text
+from topto.core.files import csv_text, write_csv
+from topto.runs.layout import trajectory_columns
 
 from .plant import exchange_folder
 
@@ -24,10 +25,11 @@ __all__ = ["answer_pending"]
 
 def answer_pending(run_dir: str, plant: str = "mujoco", mismatch: str = "default", seed: int = 0) -> list[str]:
     """Write ``torques.csv`` for each pending run of ``run_dir`` from a simulated plant; return them."""
-    from topto.pipeline import _create, load_path, resolve_limits, resume_config
+    from topto.app.plan import _create, load_path, resume_config
+    from topto.robots.limits import resolve_limits
     from topto.plugins import get_registry
-    from topto.robot import load_robot
-    from topto.trajectory import Trajectory
+    from topto.robots.robot import load_robot
+    from topto.core.trajectory import Trajectory
 
     if plant == "replay":
         raise ConfigError("replay-answer needs a simulated plant (mujoco, pybullet, pinocchio)")
@@ -63,7 +65,7 @@ def register(cli) -> None:
     """Add ``topto replay-answer`` to the command line."""
     import typer
 
-    from topto.cli import reports_errors
+    from topto.app.cli import reports_errors
 
     @cli.command("replay-answer")
     @reports_errors

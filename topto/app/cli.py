@@ -1,0 +1,429 @@
+"""The ``topto`` command line (Typer + rich). Thin: every command calls the Python API."""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import signal
+import sys
+from typing import List, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from topto.core.errors import ConfigError, Interrupted, MeasurementPending, ToptoError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  rich_markup_mode=None,
+                  help="Time-optimal path tracking learnt from measured torques (TOPTO-SARSA).")
+out = Console(highlight=False, soft_wrap=True)
+err = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+#: Exit status of a run that stopped to wait for a measurement (``--resume`` goes on).
+WAITING = 3
+
+
+def reports_errors(fn):
+    """Turn a ToptoError into one line on stderr and exit status 2 (no traceback);
+    a plant waiting for a measurement exits with status 3."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except Interrupted as exc:
+            err.print(f"topto: {exc}", markup=False)
+            raise typer.Exit(130) from None
+        except MeasurementPending as exc:
+            # Not an error: the plant waits for the user's measurement (exit 3).
+            err.print(f"topto: waiting for a measurement: {exc}", markup=False)
+            raise typer.Exit(WAITING) from None
+        except ToptoError as exc:
+            err.print(f"topto: error: {exc}", markup=False)
+            raise typer.Exit(2) from None
+        except KeyboardInterrupt:
+            err.print("topto: interrupted", markup=False)
+            raise typer.Exit(130) from None
+
+    return wrapper
+
+
+def parse_floats(text: Optional[str], what: str) -> Optional[list[float]]:
+    """``"50,42,70"`` → ``[50.0, 42.0, 70.0]`` (None stays None)."""
+    if text is None:
+        return None
+    try:
+        return [float(v) for v in text.replace(";", ",").split(",")]
+    except ValueError:
+        raise ConfigError(f"{what} must be comma-separated numbers, got '{text}'") from None
+
+
+def parse_options(items: List[str], what: str) -> dict:
+    """``["alpha=0.5", "name=x"]`` → ``{"alpha": 0.5, "name": "x"}`` (values as JSON when they parse)."""
+    opts = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{what} option '{item}' is not KEY=VALUE")
+        try:
+            opts[key.strip().replace("-", "_")] = json.loads(value)
+        except json.JSONDecodeError:
+            opts[key.strip().replace("-", "_")] = value
+    return opts
+
+
+@app.command()
+@reports_errors
+def plan(
+    robot: Optional[str] = typer.Option(None, help="Robot name (topto6, iiwa, panda, …) or URDF file.  [default: topto6]"),
+    path: Optional[str] = typer.Option(None, help="Path name (line, cosine, …) or a joint waypoint file (.csv/.json).  [default: line]"),
+    plant: Optional[str] = typer.Option(None, help="Plant that executes the trajectory (pinocchio, mujoco, …).  [default: pinocchio]"),
+    mismatch: Optional[str] = typer.Option(None, help="Mismatch profile of a simulated plant (none, default, friction, payload) or a TOML file.  [default: default]"),
+    learner: Optional[str] = typer.Option(None, help="Learner (topto-sarsa-plus, topto-sarsa, sarsa, dp, …).  [default: topto-sarsa-plus]"),
+    marking: Optional[str] = typer.Option(None, help="Marking strategy of step 2 (transition, paper, column, scaled).  [default: transition]"),
+    max_interactions: Optional[int] = typer.Option(None, help="Most runs on the plant, the step-1 run included (1: step 1 only).  [default: 300]"),
+    grid: Optional[str] = typer.Option(None, help="Phase grid NxM (default: the paper's for the path, else 350x500)."),
+    seed: Optional[int] = typer.Option(None, help="Seed of every random stream.  [default: 0]"),
+    episodes: Optional[int] = typer.Option(None, help="Episode cap of the learner, per learning call.  [default: 200000]"),
+    vel_limit: Optional[str] = typer.Option(None, help="Joint velocity limits [rad/s], comma-separated (default: URDF)."),
+    acc_limit: Optional[str] = typer.Option(None, help="Joint acceleration limits [rad/s²] (default: the paper's)."),
+    torque_limit: Optional[str] = typer.Option(None, help="Torque limits [N·m], comma-separated (default: the paper's / URDF)."),
+    control_period: Optional[float] = typer.Option(None, help="Control period [s].  [default: 0.001]"),
+    learner_opt: List[str] = typer.Option([], "--learner-opt", help="Learner parameter KEY=VALUE (e.g. alpha=0.8)."),
+    plant_opt: List[str] = typer.Option([], "--plant-opt", help="Plant option KEY=VALUE (e.g. tracking=ideal)."),
+    config_file: Optional[str] = typer.Option(None, "--config", help="TOML file of these options (the command line wins)."),
+    out_dir: Optional[str] = typer.Option(None, "--out", help="Run directory (default: runs/plan-<time>)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
+    figures: bool = typer.Option(True, "--figures/--no-figures", help="Draw the run's figures (PNG) into its directory."),
+    verify: Optional[int] = typer.Option(None, "--verify", help="Run a clean trajectory K more times; the loop ends only when all are clean.  [default: 0]"),
+    torque_margin: Optional[float] = typer.Option(None, "--torque-margin", help="A sample is over when it passes (1 − margin) × the limit.  [default: 0]"),
+    torque_filter: Optional[int] = typer.Option(None, "--torque-filter", help="Odd window of a running median of |τ| before comparing with the limit.  [default: 1: none]"),
+    baseline: Optional[str] = typer.Option(None, "--baseline", help="Model-based planners to compare, run on the plant after the loop: ni, toppra, dp-torque, oracle (comma-separated)."),
+    resume: Optional[str] = typer.Option(None, "--resume", help="Run directory of an earlier plan to continue, with its own configuration (e.g. once a replay plant's measurement is there)."),
+):
+    """Learn the kinematic time-optimal trajectory (step 1), then run it on the plant,
+    mark the states where measured torques exceed the limits and relearn until a run
+    has no violation (step 2)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from topto.app.config import load_config
+    from topto.app.plan import PlanConfig, resume_config
+    from topto.app.plan import plan as run_plan
+    from topto.core.problem import parse_grid
+
+    if config_file is not None and not config_file.strip():
+        raise ConfigError("--config needs a file name")
+    given = {
+        "robot": robot, "path": path, "plant": plant, "learner": learner,
+        "grid": parse_grid(grid) if grid else None, "seed": seed, "episodes": episodes,
+        "velocity": parse_floats(vel_limit, "--vel-limit"),
+        "acceleration": parse_floats(acc_limit, "--acc-limit"),
+        "torque": parse_floats(torque_limit, "--torque-limit"),
+        "control_period": control_period, "out": out_dir, "mismatch": mismatch,
+        "max_interactions": max_interactions, "marking": marking,
+        "baselines": [b.strip() for b in baseline.split(",") if b.strip()] if baseline else None,
+        "verify": verify, "torque_margin": torque_margin, "torque_filter": torque_filter,
+    }
+    if resume is not None:
+        option = {"velocity": "vel-limit", "acceleration": "acc-limit", "torque": "torque-limit"}
+        extra = sorted(option.get(k, k.replace("_", "-")) for k, v in given.items() if v is not None)
+        extra += [name for name, v in (("learner-opt", learner_opt), ("plant-opt", plant_opt),
+                                       ("config", config_file)) if v]
+        if extra:
+            raise ConfigError(f"--resume continues a run with its own configuration: drop --{', --'.join(extra)}")
+        config = resume_config(resume)
+    else:
+        fields = load_config(config_file) if config_file else {}
+        fields.update({k: v for k, v in given.items() if v is not None})
+        for key, items, what in (("learner_options", learner_opt, "--learner-opt"),
+                                 ("plant_options", plant_opt, "--plant-opt")):
+            fields[key] = {**fields.get(key, {}), **parse_options(items, what)}
+        config = PlanConfig(**fields)
+    if config.episodes is not None and config.episodes < 1:
+        raise ConfigError(f"--episodes must be ≥ 1, got {config.episodes}")
+    log = err if as_json else out       # --json keeps stdout for the JSON alone
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=err, transient=True,
+                  disable=not err.is_terminal) as bar:
+        task = bar.add_task("starting", total=None)
+
+        def progress(done, total):
+            bar.update(task, completed=done, total=total, description=f"learning ({config.learner})")
+
+        def stage(message):
+            bar.update(task, description=message, completed=0, total=None)
+
+        def interaction(record):
+            log.print(interaction_line(record, config.max_interactions), markup=False)
+
+        result = run_plan(config, progress=progress, stage=stage, on_interaction=interaction,
+                          resume=resume is not None)
+        if figures:
+            from topto.app.figures import draw_figures
+
+            bar.update(task, description="drawing the figures", completed=0, total=None)
+            draw_figures(result.run_dir)
+    if as_json:
+        out.print(json.dumps(result.summary, indent=2), markup=False)
+    else:
+        print_summary(result.summary, result.run_dir)
+
+
+def interaction_line(record: dict, cap: int) -> str:
+    """One line per run on the plant, printed as it happens."""
+    ratio = record["max_torque_ratio"]
+    worst = max(range(len(ratio)), key=ratio.__getitem__)
+    learn = "step 1" if record["k"] == 0 else f"relearn {record['learn_s'] * 1e3:.1f} ms"
+    marked = f", marked {record['marked']}" if record["marked"] else ""
+    return (f"run {record['k']:>3}/{cap - 1}: T = {record['T']:.4f} s, {record['violations']} samples over "
+            f"a limit, max |τ|/τmax = {ratio[worst]:.3f} (joint {worst + 1}){marked} "
+            f"[{learn}, plant {record['plant_s'] * 1e3:.0f} ms]")
+
+
+def print_summary(summary: dict, run_dir: str) -> None:
+    """The final table: step 1, the loop's outcome, and the peaks per joint."""
+    s1 = summary["step1"]
+    final = summary.get("final") or {}
+    runs = summary.get("interactions") or []
+    head = Table(title=f"topto plan — {summary['robot']} / {summary['path']} / {summary['learner']} "
+                       f"/ {summary['plant']}", show_header=False)
+    head.add_column("what")
+    head.add_column("value", justify="right")
+    if summary.get("mismatch"):
+        head.add_row("mismatch profile", summary["mismatch"]["name"])
+    head.add_row("grid", "x".join(map(str, summary["grid"])))
+    head.add_row("step 1: trajectory time T", f"{s1['T']:.4f} s")
+    head.add_row("step 1: status", s1["status"] + (" (episode cap reached)" if s1["cap_hit"] else ""))
+    head.add_row("step 1: episodes", f"{s1['episodes']}")
+    head.add_row("step 1: learning time", f"{s1['learn_s']:.3f} s")
+    if s1["first_success_episode"] is not None:
+        head.add_row("step 1: first success", f"episode {s1['first_success_episode']} after {s1['first_success_s']:.3f} s")
+    if s1.get("stall_resets"):
+        head.add_row("start-state stall resets", str(s1["stall_resets"]))
+    if runs:
+        head.add_row("step 1: samples over a limit", str(runs[0]["violations"]))
+    if "T" in final:
+        head.add_row("final: status", final["status"])
+        head.add_row("final: trajectory time T", f"{final['T']:.4f} s ({(final['T_over_step1'] - 1) * 100:+.2f}% on step 1)")
+        head.add_row("final: runs on the plant", str(final["interactions"]))
+        head.add_row("final: samples over a limit", str(final["violations"]))
+        head.add_row("final: states marked", str(final["marked_states"]))
+        if final["relearns"]:
+            head.add_row("relearning, mean per run", f"{final['relearn_s'] / final['relearns'] * 1e3:.1f} ms")
+        head.add_row("plant time, all runs", f"{final['plant_s']:.2f} s")
+        if "T_over_oracle" in final:
+            head.add_row("final: T / T_oracle", f"{final['T_over_oracle']:.4f}")
+    out.print(head)
+    joints = Table(title="peaks per joint (fraction of the limit)")
+    for col in ("joint", "|q̇|/v", "|q̈|/a", "|τ|/τmax step 1", "|τ|/τmax final"):
+        joints.add_column(col, justify="right")
+    first = runs[0]["max_torque_ratio"] if runs else None
+    last = runs[-1]["max_torque_ratio"] if len(runs) > 1 else None
+
+    def cell(values, k):
+        if values is None:
+            return ""
+        return f"[red]{values[k]:.4g}[/red]" if values[k] > 1 else f"{values[k]:.3f}"
+
+    for k, name in enumerate(summary["joint_names"]):
+        joints.add_row(name, f"{s1['peak_velocity_ratio'][k]:.3f}", f"{s1['peak_acceleration_ratio'][k]:.3f}",
+                       cell(first, k), cell(last, k))
+    out.print(joints)
+    if summary.get("baselines"):
+        table = Table(title="model-based baselines (planned on the nominal model, run on the plant)")
+        for col in ("method", "T [s]", "vs final", "plan time", "samples over a limit", "max |τ|/τmax measured"):
+            table.add_column(col, justify="right")
+        for name, b in summary["baselines"].items():
+            if "T" not in b or not b.get("executed"):
+                table.add_row(name, f"{b['T']:.4f}" if "T" in b else "", "", "", "", b.get("error", ""))
+                continue
+            worst = max(b["max_torque_ratio"])
+            versus = f"{(b['T'] / final['T'] - 1) * 100:+.2f}%" if "T" in final else ""
+            table.add_row(name, f"{b['T']:.4f}", versus, f"{b['plan_s']:.3f} s", str(b["violations"]),
+                          f"[red]{worst:.4g}[/red]" if worst > 1 else f"{worst:.3f}")
+        out.print(table)
+    if final.get("status") == "max-interactions":
+        out.print(f"the loop reached --max-interactions ({final['interactions']}) with "
+                  f"{final['violations']} samples still over a limit")
+    out.print(f"run directory: {run_dir}", markup=False)
+
+
+@app.command()
+@reports_errors
+def compare(
+    path: str = typer.Option("line", help="Path (registered name or waypoint file)."),
+    learners: str = typer.Option("topto-sarsa,sarsa", help="Learners to compare, comma-separated."),
+    seeds: int = typer.Option(3, help="Seeds 0…N−1 per learner."),
+    robot: str = typer.Option("topto6", help="Robot."),
+    grid: Optional[str] = typer.Option(None, help="Phase grid NxM (default: the path's)."),
+    episodes: Optional[int] = typer.Option(None, help="Episode cap per learner."),
+    out_dir: Optional[str] = typer.Option(None, "--out", help="Folder for compare.json and compare.png."),
+):
+    """Learners side by side on step 1 of one path over seeds (the paper's Fig. 7)."""
+    from topto.app.experiments import compare as run_compare
+    from topto.core.problem import parse_grid
+
+    names = [n.strip() for n in learners.split(",") if n.strip()]
+    if not names:
+        raise ConfigError(f"--learners needs at least one learner name, got '{learners}'")
+    result = run_compare(path, names, seeds, robot, parse_grid(grid) if grid else None, episodes, out_dir)
+    table = Table(title=f"{path}: step 1 over {seeds} seeds (grid optimum T = {result['T_dp']:.4f} s)")
+    for col in ("learner", "seed", "T [s]", "T / T_dp", "status", "episodes", "first success", "wall"):
+        table.add_column(col, justify="right")
+    for r in result["rows"]:
+        first = (f"ep. {r['first_success_episode']}, {r['first_success_s']:.2f} s"
+                 if r["first_success_episode"] else "–")
+        table.add_row(r["learner"], str(r["seed"]), f"{r['T']:.4f}", f"{r['T_over_dp']:.4f}", r["status"],
+                      str(r["episodes"]), first, f"{r['learn_s']:.2f} s")
+    out.print(table)
+    out.print(f"figure: {result['figure']}", markup=False)
+
+
+@app.command()
+@reports_errors
+def reproduce(
+    out_dir: str = typer.Option(os.path.join("runs", "reproduce"), "--out", help="Folder of the report and runs."),
+    seed: int = typer.Option(0, help="Seed of every random stream."),
+):
+    """The paper's two cases on the default MuJoCo plant, with NI-like: report.md and figures."""
+    from topto.app.experiments import reproduce as run_reproduce
+
+    target = run_reproduce(out_dir, seed, stage=lambda m: err.print(m, markup=False))
+    out.print(f"report: {target}", markup=False)
+
+
+@app.command()
+@reports_errors
+def sweep(
+    file: str = typer.Argument(..., help="Sweep file (TOML): [axes], [fixed], [[case]]."),
+    out_dir: str = typer.Option(..., "--out", help="Folder of the sweep: cases/<id>/ run directories and results.csv."),
+    workers: int = typer.Option(1, help="Local worker processes (0: run the cases here, one after another)."),
+    scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address (e.g. tcp://127.0.0.1:8786): run the cases there."),
+):
+    """Run many plans — the product of the sweep file's axes — and tabulate them in one
+    results.csv; running it again resumes (finished cases are kept)."""
+    from rich.live import Live
+
+    from topto.app.sweep import FINISHED, load_sweep, prepare_out, run_sweep
+
+    cases = load_sweep(file)
+    prepare_out(out_dir)
+    where = f"Dask at {scheduler}" if scheduler else (f"{workers} worker(s)" if workers else "this process")
+    err.print(f"topto sweep: {len(cases.cases)} cases on {where} into {out_dir}", markup=False)
+    state = {"text": ""}
+
+    def line(count) -> str:
+        return (f"cases: {count['done']} done, {count['running']} running, {count['failed']} failed "
+                f"of {count['total']}")
+
+    with Live(console=err, transient=False, auto_refresh=False, redirect_stdout=False,
+              redirect_stderr=False) as live:
+        def update(count):
+            state["text"] = line(count)
+            if err.is_terminal:
+                live.update(state["text"], refresh=True)
+
+        rows = run_sweep(cases, out_dir, workers=workers, scheduler=scheduler, on_update=update)
+    if not err.is_terminal:
+        err.print(state["text"], markup=False)
+    failed = [r for r in rows if r and r.get("status") not in FINISHED]
+    for r in failed:
+        err.print(f"failed: {r.get('error') or r.get('status')}", markup=False)
+    out.print(os.path.join(out_dir, "results.csv"), markup=False)
+
+
+@app.command("sweep-report")
+@reports_errors
+def sweep_report(out_dir: str = typer.Argument(..., help="The folder of a topto sweep.")):
+    """Summary tables and plots across a sweep (report.md and PNG)."""
+    from topto.app.sweep_report import sweep_report as write_report
+
+    for file in write_report(out_dir):
+        out.print(file, markup=False)
+
+
+@app.command()
+@reports_errors
+def report(run_dir: str = typer.Argument(..., help="A run directory of topto plan.")):
+    """Draw the figures of a run directory again (phase plane, torques, convergence, interactions)."""
+    from topto.core.errors import first_line
+    from topto.app.figures import draw_figures
+
+    try:
+        files = draw_figures(run_dir)
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError) as exc:
+        # A run directory holds topto's own files; one cut short or edited by hand (summary.json
+        # not JSON, a key or a column missing) is answered in one line, not from deep in the drawing.
+        raise ConfigError(f"cannot draw the figures of {run_dir}: a file of the run directory is damaged "
+                          f"({type(exc).__name__}: {first_line(exc)})") from None
+    for file in files:
+        out.print(file, markup=False)
+
+
+@app.command()
+@reports_errors
+def plugins(as_json: bool = typer.Option(False, "--json", help="Print as JSON.")):
+    """List every plugin with its version and what it registers."""
+    from topto.plugins import get_registry
+
+    reg = get_registry()
+    rows = [{"name": p.name, "version": p.version, "registers": p.registers, "hooks": p.hooks,
+             "error": p.error} for p in reg.plugins.values()]
+    if as_json:
+        out.print(json.dumps(rows, indent=2), markup=False)
+        return
+    table = Table(title="topto plugins")
+    for col in ("plugin", "version", "registers", "status"):
+        table.add_column(col)
+    for row in rows:
+        what = "; ".join(f"{kind}: {', '.join(names)}" for kind, names in sorted(row["registers"].items()))
+        table.add_row(row["name"], row["version"], what, "ok" if not row["error"] else f"[red]{row['error']}[/red]")
+    out.print(table)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def main() -> None:
+    """Console-script entry point: plugins may add commands first.
+
+    Usage errors (unknown option, a value of the wrong type) are printed on one
+    line like every other error.
+    """
+    try:  # Typer ≥ 0.20 vendors click; older releases use click itself
+        from typer._click.exceptions import NoArgsIsHelpError, UsageError
+    except ImportError:  # pragma: no cover
+        from click.exceptions import NoArgsIsHelpError, UsageError
+
+    # `kill PID` (a job scheduler, systemd) stops a run as cleanly as Ctrl-C does.
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        from topto.plugins import get_registry
+
+        get_registry().add_commands(app)
+    except ToptoError as exc:
+        err.print(f"topto: error: {exc}", markup=False)
+        sys.exit(2)
+    try:
+        code = app(standalone_mode=False)
+    except NoArgsIsHelpError as exc:
+        out.print(exc.format_message(), markup=False)
+        sys.exit(2)
+    except UsageError as exc:
+        where = f"{exc.ctx.command_path}: " if exc.ctx is not None else ""
+        err.print(f"topto: error: {where}{exc.format_message()} (see --help)", markup=False)
+        sys.exit(2)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except (typer.Abort, KeyboardInterrupt):
+        err.print("topto: interrupted", markup=False)
+        sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,424 @@
+"""``topto sweep``: many ``topto plan`` runs from one TOML file, on a process pool or a Dask cluster.
+
+A sweep file names axes, whose product gives the cases, and options fixed for all::
+
+    [axes]                       # each a list; any PlanConfig field (topto plan's options)
+    path = ["line", "cosine", "cell/paths/"]   # a folder: every .csv and .json in it
+    learner = ["topto-sarsa-plus", "topto-sarsa"]
+    marking = ["transition", "paper"]
+    seed = [0, 1, 2]
+    grid = ["350x500"]
+
+    [fixed]                      # the same for every case
+    plant = "mujoco"
+    max_interactions = 50
+
+    [[case]]                     # and/or explicit cases (over [fixed])
+    path = "line"
+    learner = "dp"
+
+Each case is an ordinary run directory ``DIR/cases/<id>/`` (what ``topto plan --out``
+writes) with ``case.json`` (its axis values, status, error and figures), and
+``DIR/results.csv`` is the tidy table of all cases, one row each. Running the same
+sweep again resumes it: finished cases are kept, the others continue from their last
+complete run (durable runs). Results do not depend on the executor: every case is seeded.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import io
+import itertools
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+from topto.core.errors import ConfigError, Interrupted, ToptoError, first_line, read_text
+from topto.core.files import atomic_write, write_json
+
+__all__ = ["Sweep", "load_sweep", "run_sweep", "run_case", "RESULT_COLUMNS", "read_results", "figures_by_case"]
+
+SWEEP_FILE = "sweep.json"
+RESULTS_FILE = "results.csv"
+CASE_FILE = "case.json"
+#: Final statuses of a case that ran to its end (any other status is run again).
+FINISHED = ("violation-free", "max-interactions")
+#: Figures of each case in results.csv, after its axis values.
+RESULT_COLUMNS = ("status", "error", "T_step1", "T_final", "T_over_step1", "runs", "violations",
+                  "marked_states", "T_over_oracle", "learn_s", "first_success_s", "relearn_s", "plant_s", "wall_s")
+#: Columns that are wall-clock times: they differ between runs by nature.
+TIMING_COLUMNS = ("learn_s", "first_success_s", "relearn_s", "plant_s", "wall_s")
+
+
+@dataclass
+class Sweep:
+    """The cases of a sweep file: ``cases[k]`` are PlanConfig keyword arguments."""
+
+    file: str
+    axes: list[str]
+    cases: list[dict] = field(default_factory=list)
+
+    def case_id(self, case: dict) -> str:
+        """A readable, stable folder name: the axis values, then a digest of the whole case."""
+        parts = []
+        for key in self.axes:
+            value = case.get(key)
+            if key == "grid" and value is not None:
+                value = "x".join(map(str, value))
+            text = os.path.splitext(os.path.basename(str(value)))[0] if key == "path" else str(value)
+            parts.append("".join(c if c.isalnum() or c in "-." else "-" for c in text)[:24])
+        digest = hashlib.sha1(json.dumps(case, sort_keys=True, default=str).encode()).hexdigest()[:8]
+        return "_".join(parts + [digest])
+
+
+def _entry(file: str, where: str, message: str) -> ConfigError:
+    return ConfigError(f"{file}: {where}: {message}")
+
+
+def load_sweep(file: str, registry=None) -> Sweep:
+    """Read and check a sweep file; every entry is checked before anything runs.
+
+    Raises:
+        ConfigError: one line naming the file, the entry and what is wrong with it.
+    """
+    import tomllib
+
+    from topto.app.plan import PlanConfig
+
+    text = read_text(file, "sweep file", ConfigError)
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{file}: malformed TOML ({exc})") from None
+    unknown = sorted(set(doc) - {"axes", "fixed", "case"})
+    if unknown:
+        raise ConfigError(f"{file}: unknown table {unknown[0]!r} (a sweep has [axes], [fixed] and [[case]])")
+    fields = {f.name for f in dataclasses.fields(PlanConfig)} - {"out"}
+    axes, fixed, explicit = doc.get("axes", {}), doc.get("fixed", {}), doc.get("case", [])
+    if not isinstance(axes, dict) or not isinstance(fixed, dict) or not isinstance(explicit, list):
+        raise ConfigError(f"{file}: [axes] and [fixed] must be tables, [[case]] an array of tables")
+    for table, name in ((axes, "axes"), (fixed, "fixed"), *((c, f"case[{k}]") for k, c in enumerate(explicit))):
+        if not isinstance(table, dict):
+            raise ConfigError(f"{file}: {name} must be a table")
+        for key in table:
+            if key.replace("-", "_") not in fields:
+                raise _entry(file, f"{name}.{key}", f"not an option of topto plan (options: {', '.join(sorted(fields))})")
+    axes = {k.replace("-", "_"): v for k, v in axes.items()}
+    fixed = {k.replace("-", "_"): v for k, v in fixed.items()}
+    base = os.path.dirname(os.path.abspath(file))
+    values = {}
+    for key, items in axes.items():
+        if not isinstance(items, list) or not items:
+            raise _entry(file, f"axes.{key}", "must be a non-empty list")
+        if key == "path":
+            items = _expand_paths(file, base, items)
+        values[key] = items
+    cases = [dict(zip(values, combo)) for combo in itertools.product(*values.values())] if values else []
+    cases = [{**fixed, **c} for c in cases]
+    explicit = [{k.replace("-", "_"): v for k, v in c.items()} for c in explicit]
+    cases += [{**fixed, **c} for c in explicit]
+    if not cases:
+        raise ConfigError(f"{file}: no case: give [axes] lists or [[case]] tables")
+    both = sorted(set(values) & set(fixed))
+    if both:
+        raise _entry(file, f"fixed.{both[0]}", "is also an axis: keep it in one of them")
+    sweep = Sweep(file=os.path.abspath(file), axes=sorted({*values, *(k for c in explicit for k in c)}))
+    for k, case in enumerate(cases):
+        sweep.cases.append(_check_case(file, base, k, case, registry))
+    ids = [sweep.case_id(c) for c in sweep.cases]
+    if len(set(ids)) != len(ids):
+        raise ConfigError(f"{file}: two cases are the same (an axis value repeated?)")
+    return sweep
+
+
+def _expand_paths(file: str, base: str, items: list) -> list:
+    """A folder in the path axis stands for the waypoint files in it."""
+    out = []
+    for k, item in enumerate(items):
+        if not isinstance(item, str):
+            raise _entry(file, f"axes.path[{k}]", f"must be a path name or file, got {item!r}")
+        folder = item if os.path.isabs(item) else os.path.join(base, item)
+        if os.path.isdir(folder):
+            found = sorted(os.path.join(folder, n) for n in os.listdir(folder)
+                           if n.lower().endswith((".csv", ".json")))
+            if not found:
+                raise _entry(file, f"axes.path[{k}]", f"folder {item} holds no .csv or .json waypoint file")
+            out += found
+        else:
+            out.append(item)
+    return out
+
+
+def _check_case(file: str, base: str, k: int, case: dict, registry) -> dict:
+    """One case's values resolved and checked, as PlanConfig keyword arguments."""
+    from topto.app.config import check_plan_fields
+    from topto.plants.mismatch import load_profile
+    from topto.app.plan import PlanConfig, preflight
+    from topto.plugins import get_registry
+    from topto.core.problem import parse_grid
+
+    reg = registry or get_registry()
+    where = f"case {k + 1}"
+    case = dict(case)
+    if isinstance(case.get("grid"), str):
+        try:
+            case["grid"] = parse_grid(case["grid"])
+        except ToptoError as exc:
+            raise _entry(file, f"{where} grid", str(exc)) from None
+    if isinstance(case.get("grid"), list):
+        case["grid"] = tuple(case["grid"])
+    for key in ("path", "robot", "mismatch"):
+        value = case.get(key)
+        if isinstance(value, str) and (os.sep in value or value.lower().endswith((".csv", ".json", ".urdf", ".toml"))):
+            resolved = value if os.path.isabs(value) else os.path.join(base, value)
+            if not os.path.isfile(resolved):
+                raise _entry(file, f"{where} {key}", f"no such file: {value}")
+            case[key] = resolved
+    try:
+        check_plan_fields({k_: v for k_, v in case.items() if k_ != "grid"}, f"{where}")
+        name = case.get("robot")
+        if isinstance(name, str) and not os.path.isfile(name):
+            reg.get("robot", name)
+        if isinstance(case.get("mismatch"), str):
+            load_profile(case["mismatch"])
+        # Everything topto plan checks before it starts: names, options, numbers, grid size.
+        preflight(PlanConfig(**case), reg)
+    except ToptoError as exc:
+        raise _entry(file, where, first_line(exc)) from None
+    return case
+
+
+# Running -----------------------------------------------------------------------------------
+def run_case(case: dict, out: str) -> dict:
+    """Run (or resume) one case into ``out`` and return its row; never raises for a failed case.
+
+    Top level and picklable: it is what a pool or Dask worker runs.
+    """
+    from topto.app.plan import PlanConfig, plan, resume_config
+
+    t0 = time.perf_counter()
+    done = _finished_row(out)
+    if done is not None:
+        return done
+    row = {"status": "failed", "error": None}
+    try:
+        if os.path.isfile(os.path.join(out, "plan.json")):
+            result = plan(resume_config(out), resume=True)
+        else:
+            result = plan(PlanConfig(**case, out=out))
+        row.update(_figures(result.summary))
+    except (Interrupted, KeyboardInterrupt):
+        raise                      # Ctrl-C or kill stops the sweep, not just this case
+    except ToptoError as exc:
+        row["error"] = first_line(exc)
+        summary = _read_json(os.path.join(out, "summary.json"))
+        if summary:
+            row.update({k: v for k, v in _figures(summary).items() if k != "status"})
+    except Exception as exc:  # noqa: BLE001 — a case's bug must not stop the sweep
+        row["error"] = f"{type(exc).__name__}: {first_line(exc)}"
+    row["wall_s"] = time.perf_counter() - t0
+    write_json(os.path.join(out, CASE_FILE), row)
+    return row
+
+
+def _finished_row(out: str) -> dict | None:
+    row = _read_json(os.path.join(out, CASE_FILE))
+    return row if row and row.get("status") in FINISHED else None
+
+
+def _read_json(file: str):
+    try:
+        with open(file, encoding="utf-8") as fh:
+            return json.load(fh)
+    except (OSError, ValueError):
+        return None
+
+
+def _figures(summary: dict) -> dict:
+    final = summary.get("final") or {}
+    step1 = summary.get("step1") or {}
+    runs = summary.get("interactions") or []
+    return {
+        "status": final.get("status", "failed"),
+        "T_step1": step1.get("T"),
+        "T_final": final.get("T"),
+        "T_over_step1": final.get("T_over_step1"),
+        "runs": final.get("interactions", len(runs)),
+        "violations": final.get("violations"),
+        "marked_states": final.get("marked_states"),
+        "T_over_oracle": final.get("T_over_oracle"),
+        "learn_s": step1.get("learn_s"),
+        "first_success_s": step1.get("first_success_s"),
+        "relearn_s": final.get("relearn_s"),
+        "plant_s": final.get("plant_s"),
+    }
+
+
+def prepare_out(out: str) -> None:
+    """Create ``out/cases``; one line when it cannot be."""
+    try:
+        os.makedirs(os.path.join(out, "cases"), exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot create the sweep folder {out}: {exc.strerror or exc}") from None
+
+
+def run_sweep(sweep: Sweep, out: str, *, workers: int = 1, scheduler: str | None = None,
+              on_update: Callable[[dict], None] | None = None) -> list[dict]:
+    """Run every case not finished yet; write ``results.csv``; return the rows in case order.
+
+    Args:
+        workers: Local processes (0: one after another in this process).
+        scheduler: Address of a Dask scheduler (``tcp://127.0.0.1:8786``): run there instead.
+        on_update: ``on_update({"done", "running", "failed", "total"})`` as cases start and end.
+    """
+    if isinstance(workers, bool) or not isinstance(workers, int) or not 0 <= workers <= 256:
+        raise ConfigError(f"--workers must be an integer in [0, 256], got {workers!r}")
+    prepare_out(out)
+    _record_sweep(sweep, out)
+    folders = [os.path.join(os.path.abspath(out), "cases", sweep.case_id(c)) for c in sweep.cases]
+    rows: list[dict | None] = [_finished_row(f) for f in folders]
+    todo = [k for k, r in enumerate(rows) if r is None]
+    count = {"total": len(rows), "done": len(rows) - len(todo), "failed": 0, "running": 0}
+    update = on_update or (lambda c: None)
+    update(dict(count))
+
+    def finished(k: int, row: dict) -> None:
+        rows[k] = row
+        count["running"] = max(count["running"] - 1, 0)
+        count["done" if row.get("status") in FINISHED else "failed"] += 1
+        update(dict(count))
+        _write_results(sweep, out, rows)
+
+    if scheduler is not None:
+        _run_dask(sweep, folders, todo, scheduler, count, update, finished)
+    elif workers == 0:
+        for k in todo:
+            count["running"] = 1
+            update(dict(count))
+            finished(k, run_case(sweep.cases[k], folders[k]))
+    else:
+        _run_pool(sweep, folders, todo, workers, count, update, finished)
+    _write_results(sweep, out, rows)
+    return rows
+
+
+def _run_pool(sweep, folders, todo, workers, count, update, finished) -> None:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # spawn: a fresh interpreter per worker, as on a cluster (no state forked from this one).
+    # Workers ignore Ctrl-C: the sweep's process decides, and stops them.
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_ignore_sigint)
+    try:
+        futures = {pool.submit(run_case, sweep.cases[k], folders[k]): k for k in todo}
+        count["running"] = min(workers, len(todo))
+        update(dict(count))
+        for future in as_completed(futures):
+            finished(futures[future], _result_or_error(future))
+    except BaseException:
+        # Ctrl-C or kill: no new case starts, the running ones stop (their complete runs are
+        # on disk; a rerun resumes them).
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+
+
+def _ignore_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_dask(sweep, folders, todo, scheduler, count, update, finished) -> None:
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise ConfigError("--scheduler needs Dask: pip install 'dask[distributed]'") from None
+    try:
+        client = Client(scheduler, timeout="10s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ConfigError(f"cannot reach the Dask scheduler at {scheduler}: {first_line(exc)}") from None
+    with client:
+        # The key names the case's folder: two sweeps on one scheduler never share a task.
+        futures = [client.submit(run_case, sweep.cases[k], folders[k], pure=False,
+                                 key=f"topto-case-{hashlib.sha1(folders[k].encode()).hexdigest()[:16]}")
+                   for k in todo]
+        index = {f.key: k for f, k in zip(futures, todo)}
+        count["running"] = min(len(todo), sum(client.nthreads().values()) or 1)
+        update(dict(count))
+        for future in as_completed(futures):
+            finished(index[future.key], _result_or_error(future))
+
+
+def _result_or_error(future) -> dict:
+    try:
+        return future.result()
+    except Exception as exc:  # noqa: BLE001 — a worker that died: the case failed, the others go on
+        return {"status": "failed", "error": f"worker failed: {type(exc).__name__}: {first_line(exc)}"}
+
+
+def _record_sweep(sweep: Sweep, out: str) -> None:
+    """``sweep.json``: the cases; a folder holding another sweep is refused."""
+    record = {"file": sweep.file, "axes": sweep.axes,
+              "cases": [{"id": sweep.case_id(c), **{k: (list(v) if isinstance(v, tuple) else v)
+                                                    for k, v in c.items()}} for c in sweep.cases]}
+    target = os.path.join(out, SWEEP_FILE)
+    old = _read_json(target)
+    if old is not None and {c["id"] for c in old.get("cases", [])} - {c["id"] for c in record["cases"]}:
+        raise ConfigError(f"{out} holds another sweep (its cases differ from {sweep.file}'s); choose another --out")
+    write_json(target, record)
+
+
+#: Options every row names, axis or not (what a case ran with, its defaults included).
+IDENTITY = ("robot", "path", "plant", "learner", "marking", "mismatch", "seed")
+
+
+def _write_results(sweep: Sweep, out: str, rows: list) -> None:
+    from topto.app.plan import PlanConfig
+
+    defaults = dataclasses.asdict(PlanConfig())
+    extra = [k for k in IDENTITY if k not in sweep.axes]
+    columns = ["case", *sweep.axes, *extra, *RESULT_COLUMNS]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
+    writer.writeheader()
+    for case, row in zip(sweep.cases, rows):
+        if row is None:
+            continue
+        values = {k: ("x".join(map(str, v)) if isinstance(v, (tuple, list)) else v)
+                  for k, v in {**{k: defaults[k] for k in extra}, **case}.items()}
+        if "path" in values and os.path.isfile(str(values["path"])):
+            values["path"] = os.path.basename(values["path"])
+        writer.writerow({"case": sweep.case_id(case), **values, **row})
+    atomic_write(os.path.join(out, RESULTS_FILE), buf.getvalue())
+
+
+def read_results(out: str) -> list[dict]:
+    """The rows of ``DIR/results.csv`` (numbers as floats, empty cells as None)."""
+    text = read_text(os.path.join(out, RESULTS_FILE), "sweep results", ConfigError)
+    rows = []
+    for raw in csv.DictReader(io.StringIO(text)):
+        row = {}
+        for k, v in raw.items():
+            if v in ("", None):
+                row[k] = None
+                continue
+            try:
+                row[k] = float(v) if k not in ("case", "status", "error") else v
+            except ValueError:
+                row[k] = v
+        rows.append(row)
+    return rows
+
+
+def figures_by_case(out: str) -> dict[str, dict]:
+    """Each case's row of ``results.csv`` without its wall-clock columns: what must be equal,
+    case by case, whichever executor ran the sweep."""
+    return {row["case"]: {k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in read_results(out)}

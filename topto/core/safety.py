@@ -1,0 +1,59 @@
+"""The check a trajectory passes before any plant receives it.
+
+Nothing over a joint position, velocity or acceleration limit is ever sent to a
+plant: the trajectory is sampled at the plant's own control period and every
+sample is compared with the limits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from topto.core.errors import ToptoError
+
+__all__ = ["SafetyError", "kinematic_violation", "check_before_execution"]
+
+
+class SafetyError(ToptoError):
+    """A trajectory that must not be sent to a plant."""
+
+
+def kinematic_violation(sample, joint_names, position_lower, position_upper, velocity,
+                        acceleration, tolerance: float = 0.0) -> str | None:
+    """The worst limit violation of ``sample`` as a sentence, or None if there is none.
+
+    Args:
+        sample: A :class:`~topto.core.trajectory.TrajectorySample`.
+        position_lower, position_upper: Joint position limits [rad].
+        velocity, acceleration: Joint velocity [rad/s] and acceleration [rad/s²] limits.
+        tolerance: Relative slack on velocity and acceleration (0: none).
+    """
+    checks = []
+    lower, upper = np.asarray(position_lower, float), np.asarray(position_upper, float)
+    below = np.where(np.isfinite(lower), lower - sample.q, -np.inf)
+    above = np.where(np.isfinite(upper), sample.q - upper, -np.inf)
+    checks.append(("position", np.maximum(below, above), sample.q, "rad", None))
+    for what, values, limit, unit in (("velocity", sample.qd, velocity, "rad/s"),
+                                      ("acceleration", sample.qdd, acceleration, "rad/s²")):
+        limit = np.asarray(limit, float)
+        checks.append((what, np.abs(values) - limit * (1 + tolerance), values, unit, limit))
+    worst = None
+    for what, excess, values, unit, limit in checks:
+        k, j = np.unravel_index(np.argmax(excess), excess.shape)
+        if excess[k, j] > 0 and (worst is None or excess[k, j] > worst[0]):
+            bound = (f"limit ±{limit[j]:g}" if limit is not None
+                     else f"range [{lower[j]:g}, {upper[j]:g}]")
+            worst = (excess[k, j], f"{joint_names[j]} {what} {values[k, j]:.6g} {unit} at "
+                                   f"t = {sample.t[k]:.4f} s is outside its {bound}")
+    return None if worst is None else worst[1]
+
+
+def check_before_execution(sample, robot, limits: dict) -> None:
+    """Refuse (SafetyError) a trajectory whose ``sample`` leaves a kinematic limit.
+
+    ``sample`` is the trajectory sampled at the plant's control period (or finer).
+    """
+    problem = kinematic_violation(sample, robot.joint_names, robot.position_lower,
+                                  robot.position_upper, limits["velocity"], limits["acceleration"])
+    if problem:
+        raise SafetyError(f"not sent to the plant: {problem}")
