@@ -300,7 +300,7 @@ def test_compare_without_learners_is_one_line(tmp_path):
 
 
 def _plan_json(folder, config):
-    from topto.app.plan import PLAN_SCHEMA
+    from topto.app.plan_record import PLAN_SCHEMA
 
     folder.mkdir(exist_ok=True)
     (folder / "plan.json").write_text(json.dumps({"schema": PLAN_SCHEMA, "config": config}))

@@ -185,7 +185,8 @@ def test_an_over_limit_trajectory_is_never_sent_to_the_plant(tmp_path):
 
     from topto import hookimpl
     from topto.learners.base import Learner, LearnResult
-    from topto.app.plan import PlanConfig, SafetyError, plan
+    from topto.app.plan import PlanConfig, plan
+    from topto.core.safety import SafetyError
     from topto.plants.base import Plant
     from topto.plugins import Registry
 

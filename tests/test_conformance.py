@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from topto.core.errors import BackendMissingError
-from topto.app.plan import _call_with_supported
+from topto.plants.context import PlantContext
+from topto.plants.mismatch import load_profile
 from topto.robots.limits import resolve_limits
 from topto.plugins import Registry
 from topto.testing import check_learner, check_path, check_plant, demo_trajectory
@@ -49,7 +50,7 @@ def joint_file(tmp_path, robot):
 def test_path_conformance(name, robot, joint_file):
     factory = _load("path", name)
     options = {"file": joint_file} if name == "joint" else {}
-    check_path(_call_with_supported(factory, robot, **options), robot=robot)
+    check_path(factory(robot, **options), robot=robot)
 
 
 def _answer_replay(run_dir, robot, trajectory, limits):
@@ -76,9 +77,9 @@ def test_plant_conformance(name, robot, tmp_path):
         PREPARE[name](tmp_path, robot, trajectory, limits)
 
     def make():
-        return _call_with_supported(factory, robot=robot, control_period=1e-3, seed=0, mismatch="default",
-                                    torque_limit=limits["torque"], velocity_limit=limits["velocity"],
-                                    run_dir=str(tmp_path))
+        context = PlantContext(robot, 1e-3, 0, limits["torque"], limits["velocity"], limits["acceleration"],
+                               load_profile("default"), str(tmp_path))
+        return factory.from_context(context)
 
     check_plant(make(), trajectory, factory=make)
 

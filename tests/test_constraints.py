@@ -9,7 +9,7 @@ from topto.core.constraints import LIMIT_MARGIN, KinematicConstraints
 from topto.core.errors import ConfigError
 from topto.learners.dp import DPLearner
 from topto.learners.topto_sarsa import ToptoSarsaLearner
-from topto.app.plan import kinematic_peaks
+from topto.runs.summary import kinematic_peaks
 from topto.robots import PAPER_ACCELERATION
 
 

@@ -106,7 +106,7 @@ def test_fifty_random_kills_lose_nothing_and_end_at_the_uninterrupted_result(tmp
             == {k: v for k, v in reference.summary["final"].items() if k not in TIMINGS})
     last, ref = result.interactions[-1], reference.interactions[-1]
     assert np.array_equal(last.measurement.tau, ref.measurement.tau)
-    assert np.array_equal(last.learn.path, ref.learn.path)
+    assert np.array_equal(last.learned.path, ref.learned.path)
     assert len(result.summary["resumed"]) >= 1
 
 
@@ -229,7 +229,7 @@ def test_runs_past_999_are_read_back_in_order(tmp_path):
 
 
 def test_a_run_directory_in_use_by_another_process_is_refused(tmp_path):
-    from topto.app.plan import _lock
+    from topto.runs.layout import lock as _lock
 
     out = str(tmp_path / "run")
     os.makedirs(out)

@@ -19,8 +19,8 @@ ROOT = os.path.join(os.path.dirname(__file__), os.pardir, "topto")
 LAYERS = {
     "core": 0,
     "robots": 1,
-    "paths": 2, "learners": 2, "updates": 2,
-    "baselines": 3, "plants": 3,
+    "paths": 2, "learners": 2,
+    "baselines": 3, "plants": 3, "updates": 3,
     "method": 4,
     "runs": 5,
     "plugins": 6,

@@ -8,7 +8,8 @@ import pytest
 
 from topto.core.errors import ConfigError
 from topto.learners.dp import DPLearner
-from topto.updates.marking import ColumnMarking, PaperMarking, ScaledMarking, TransitionMarking, find_violations
+from topto.updates.marking import ColumnMarking, PaperMarking, ScaledMarking, TransitionMarking
+from topto.updates.violations import find_violations
 from topto.core.measurement import Measurement
 from topto.app.plan import PlanConfig, plan
 

@@ -237,7 +237,8 @@ def test_run_configurations_of_any_fields(tmp_path, data):
     import dataclasses
 
     from topto.app.config import check_plan_fields
-    from topto.app.plan import PLAN_SCHEMA, PlanConfig, resume_config
+    from topto.app.plan import PlanConfig, resume_config
+    from topto.app.plan_record import PLAN_SCHEMA
 
     keys = st.sampled_from([f.name for f in dataclasses.fields(PlanConfig)])
     config = data.draw(st.dictionaries(keys, _JSON, max_size=4))

@@ -11,7 +11,8 @@ import pytest
 
 from topto import hookimpl
 from topto.core.errors import ConfigError, PlantError
-from topto.updates.marking import PaperMarking, find_violations
+from topto.updates.marking import PaperMarking
+from topto.updates.violations import find_violations
 from topto.core.measurement import Measurement
 from topto.app.plan import PlanConfig, plan
 from topto.plants.base import Plant
@@ -235,7 +236,7 @@ def test_a_verification_run_over_a_limit_sends_the_loop_back_to_marking(tmp_path
 
 def test_a_median_filter_ignores_a_single_sample_spike_and_keeps_a_real_excursion(line_problem, line_path):
     from topto.learners.dp import DPLearner
-    from topto.updates.marking import find_violations
+    from topto.updates.violations import find_violations
     from topto.core.measurement import Measurement
 
     trajectory = DPLearner().learn(line_problem).trajectory(line_problem, line_path)

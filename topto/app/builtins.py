@@ -42,7 +42,7 @@ def register_constraints(register):
 
 
 @hookimpl
-def register_markings(register):
+def register_updates(register):
     register("paper", "topto.updates.marking:PaperMarking",
              summary="mark the state of every grid segment with a sample over a torque limit")
     register("column", "topto.updates.marking:ColumnMarking",

@@ -123,7 +123,7 @@ def plan(
         "acceleration": parse_floats(acc_limit, "--acc-limit"),
         "torque": parse_floats(torque_limit, "--torque-limit"),
         "control_period": control_period, "out": out_dir, "mismatch": mismatch,
-        "max_interactions": max_interactions, "marking": marking,
+        "max_interactions": max_interactions, "update": marking,
         "baselines": [b.strip() for b in baseline.split(",") if b.strip()] if baseline else None,
         "verify": verify, "torque_margin": torque_margin, "torque_filter": torque_filter,
     }

@@ -13,7 +13,9 @@ import time
 import numpy as np
 
 from topto.core.errors import ConfigError
-from topto.app.plan import PlanConfig, _call_with_supported, load_path, plan
+from topto.app.plan import PlanConfig, plan
+from topto.app.wiring import load_path
+from topto.learners.base import Learner
 from topto.robots.limits import resolve_limits
 from topto.core.files import write_json
 
@@ -60,8 +62,11 @@ def compare(path: str = "line", learners=("topto-sarsa", "sarsa"), seeds: int = 
     rows, histories = [], {}
     for name, factory in factories.items():
         for seed in range(seeds):
-            kwargs = {"seed": seed} if episodes is None else {"seed": seed, "max_episodes": episodes}
-            learner = _call_with_supported(factory, **kwargs)
+            declared = isinstance(factory, type) and issubclass(factory, Learner)
+            kwargs = {"seed": seed} if not declared or factory.seeded else {}
+            if episodes is not None and (not declared or factory.episode_cap):
+                kwargs["max_episodes"] = episodes
+            learner = factory(**kwargs)
             t0 = time.perf_counter()
             result = learner.learn(problem)
             wall = time.perf_counter() - t0
@@ -118,7 +123,7 @@ def reproduce(out: str = os.path.join("runs", "reproduce"), seed: int = 0, regis
         # the same runs), never mixed with new ones; the baselines run again.
         # The paper's own algorithm and marking rule: this is a reproduction.
         result = plan(PlanConfig(path=case, plant="mujoco", mismatch="default", seed=seed,
-                                 learner="topto-sarsa", marking="paper",
+                                 learner="topto-sarsa", update="paper",
                                  baselines=["ni", "toppra", "oracle"], out=folder),
                       registry=registry, stage=stage, resume=os.path.isfile(os.path.join(folder, "plan.json")))
         draw_figures(result.run_dir)

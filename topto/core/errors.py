@@ -68,7 +68,17 @@ class LearningError(ToptoError, RuntimeError):
 
 
 class PlantError(ToptoError, RuntimeError):
-    """A plant that failed during an execution or returned an invalid measurement."""
+    """A plant that failed during an execution or returned an invalid measurement.
+
+    Attributes:
+        kind: What stopped the run: ``fault`` (default), ``over-torque`` (the torque
+            trip), ``emcy``, ``tpdo-timeout``, ``no-enable`` (drives).
+        measurement: The samples measured before the failure (a partial
+            :class:`~topto.core.measurement.Measurement`), or None.
+    """
+
+    kind: str = "fault"
+    measurement = None
 
 
 class DriveFault(PlantError):

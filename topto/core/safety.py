@@ -9,9 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from topto.core.errors import ToptoError
+from topto.core.errors import ConfigError, ToptoError
+from topto.core.problem import _human, available_memory
 
-__all__ = ["SafetyError", "kinematic_violation", "check_before_execution"]
+__all__ = ["SafetyError", "kinematic_violation", "check_before_execution", "check_sample_count", "MAX_SAMPLES"]
+
+#: Longest trajectory, in control samples, that topto samples and sends (~28 h at 1 ms).
+MAX_SAMPLES = 10 ** 8
 
 
 class SafetyError(ToptoError):
@@ -57,3 +61,12 @@ def check_before_execution(sample, robot, limits: dict) -> None:
                                   robot.position_upper, limits["velocity"], limits["acceleration"])
     if problem:
         raise SafetyError(f"not sent to the plant: {problem}")
+
+
+def check_sample_count(trajectory, dof: int, period: float) -> None:
+    """Refuse to sample a trajectory so long it would exhaust memory (tiny limits)."""
+    count = trajectory.duration / period + 2
+    need = count * dof * 8 * 12           # q, q̇, q̈, torques and temporaries
+    if count > MAX_SAMPLES or need > available_memory() // 2:
+        raise ConfigError(f"the trajectory lasts {trajectory.duration:.4g} s, {count:.3g} samples at "
+                          f"{period:g} s (about {_human(need)}): are the limits far too small?")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, ClassVar
 
 import numpy as np
 
@@ -71,6 +71,10 @@ class Learner(abc.ABC):
 
     #: Registry name.
     name: str = "learner"
+    #: The learner takes ``seed`` (topto passes ``--seed``).
+    seeded: ClassVar[bool] = False
+    #: The learner takes ``max_episodes`` (topto passes ``--episodes``).
+    episode_cap: ClassVar[bool] = False
 
     @abc.abstractmethod
     def learn(self, problem: PhaseProblem, *, state: Any = None,

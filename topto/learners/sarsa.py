@@ -99,6 +99,9 @@ class SarsaLearner(Learner):
     _mode = K.MODE_SARSA
     _backprop = False
 
+    seeded = True
+    episode_cap = True
+
     def __init__(self, alpha: float = 0.8, gamma: float = 0.8, epsilon: float = 0.4,
                  max_episodes: int = DEFAULT_MAX_EPISODES, seed: int = 0,
                  stall_guard: bool = True, rho: float = 0.8):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import numpy as np
 
@@ -10,6 +11,7 @@ from topto.core.errors import ConfigError
 from topto.core.measurement import Measurement
 from topto.plants.mismatch import Perturbation, load_profile, perturbed_model
 from topto.core.trajectory import Trajectory
+from topto.plants.context import PlantContext
 
 __all__ = ["Plant", "SimulatedPlant", "realise_mismatch", "check_period_and_seed"]
 
@@ -20,16 +22,32 @@ class Plant(abc.ABC):
     Implementations set ``name`` and ``control_period`` and implement
     :meth:`execute`. Plants are context managers; :meth:`close` is idempotent.
 
-    topto creates a plant as ``factory(robot=…, control_period=…, seed=…, …)``
-    and passes only the keywords the factory accepts; simulated plants also take
-    ``mismatch`` (a profile name, file or :class:`~topto.plants.mismatch.MismatchProfile`)
-    and ``torque_limit`` / ``velocity_limit`` (per joint, to realise relative profiles).
+    topto creates a plant with :meth:`from_context` (a
+    :class:`~topto.plants.context.PlantContext` and the user's ``--plant-opt``
+    options) and wraps it in the safety gate and the torque trip
+    (:mod:`topto.plants.wrappers`), which every plant gets: a plant itself never
+    needs to check kinematic limits or the torque ceiling.
     """
 
     #: Registry name.
     name: str = "plant"
     #: Period at which the trajectory is commanded and torques are measured [s].
     control_period: float = 1e-3
+    #: A simulated plant realises a mismatch profile (``--mismatch``); others refuse one.
+    takes_mismatch: ClassVar[bool] = False
+
+    @classmethod
+    def from_context(cls, context: PlantContext, **options) -> "Plant":
+        """The plant for ``context`` with the user's ``options``.
+
+        The default calls ``cls(robot, control_period=…, seed=…, **options)``, adding
+        ``mismatch``, ``torque_limit`` and ``velocity_limit`` when :attr:`takes_mismatch`.
+        Override it to read other fields (``run_dir``, ``torque_trip``…).
+        """
+        if cls.takes_mismatch:
+            options = {"mismatch": context.mismatch, "torque_limit": context.torque_limit,
+                       "velocity_limit": context.velocity_limit, **options}
+        return cls(context.robot, control_period=context.control_period, seed=context.seed, **options)
 
     @abc.abstractmethod
     def execute(self, trajectory: Trajectory) -> Measurement:
@@ -53,6 +71,10 @@ class Plant(abc.ABC):
         """JSON-ready description for ``summary.json``."""
         return {"name": self.name, "control_period": self.control_period}
 
+    def true_dynamics(self) -> dict | None:
+        """What the plant really is, for the ``oracle`` baseline, or None if unknown (a real robot)."""
+        return None
+
     def save_model(self, directory: str) -> list[str]:
         """Write the model exactly as the plant simulates it into ``directory``; return the files.
 
@@ -74,6 +96,7 @@ class SimulatedPlant(Plant):
     Subclasses set ``seed`` and ``dof``; :meth:`close` makes further runs an error.
     """
 
+    takes_mismatch = True
     seed: int = 0
     dof: int = 0
     _executions: int = 0

@@ -65,6 +65,11 @@ class ServoPlant(SimulatedPlant):
         on_trip: ``stop`` ends the loop at a cut-off; ``mark`` marks the states reached and goes on.
     """
 
+    @classmethod
+    def from_context(cls, context, **options):
+        """The drives' hard torque ceiling and the trip policy are the plan's (``--torque-trip``, ``--on-trip``)."""
+        return super().from_context(context, torque_ceiling=context.torque_trip, on_trip=context.on_trip, **options)
+
     def _configure(self, robot, control_period, seed, mismatch, torque_limit, velocity_limit,
                    tracking, substeps, bandwidth_hz, damping_ratio, settle_s, torque_ceiling=3.0,
                    on_trip="stop") -> None:

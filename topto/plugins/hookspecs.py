@@ -14,11 +14,12 @@ The target is a ``"module:attribute"`` string, imported only when the name is
 used (so a missing backend breaks only its own entry), or the object itself.
 What each kind of target must be called with:
 
-- plant: ``factory(robot, *, control_period, seed, **options) -> Plant`` (simulated
-  plants also take ``mismatch``, ``torque_limit`` and ``velocity_limit``)
+- plant: a :class:`topto.plants.base.Plant` subclass, created with
+  ``cls.from_context(context, **options)`` (a :class:`topto.plants.context.PlantContext`),
+  or any ``factory(context, **options) -> Plant``
 - path: ``factory(robot, **options) -> Path``
-- learner: ``factory(**params) -> Learner`` (``seed`` and ``max_episodes`` are
-  passed when the factory accepts them)
+- learner: ``factory(**params) -> Learner`` (``seed`` and ``max_episodes`` are passed
+  when the Learner subclass declares ``seeded`` / ``episode_cap``; always to a function)
 - constraints: ``factory(path, *, velocity, acceleration, **options) -> ConstraintSet``
 - marking: ``factory(**options) -> MarkingStrategy`` (:mod:`topto.updates.marking`)
 - robot: a :class:`topto.robots.RobotSpec` (``register(spec)``, or ``register(name, spec)``)
@@ -56,8 +57,14 @@ def register_constraints(register):
 
 
 @hookspec
+def register_updates(register):
+    """Register step-2 updates: ``register(name, target, summary="")``; the target is called
+    with the update's options (``--update-opt``) and returns a :class:`topto.updates.base.Update`."""
+
+
+@hookspec
 def register_markings(register):
-    """Register marking strategies of step 2: ``register(name, target, summary="")``."""
+    """Earlier name of :func:`register_updates` (marking strategies are updates); still honoured."""
 
 
 @hookspec

@@ -29,9 +29,12 @@ KINDS = {
     "path": "register_paths",
     "learner": "register_learners",
     "constraints": "register_constraints",
-    "marking": "register_markings",
+    "update": "register_updates",
     "robot": "register_robots",
 }
+
+#: Hooks of earlier releases, still honoured: hook → the kind it registers.
+LEGACY_HOOKS = {"register_markings": "update"}
 
 
 @dataclass(frozen=True)
@@ -39,7 +42,7 @@ class Entry:
     """One registered name.
 
     Attributes:
-        kind: ``plant``, ``path``, ``learner``, ``constraints``, ``marking`` or ``robot``.
+        kind: ``plant``, ``path``, ``learner``, ``constraints``, ``update`` or ``robot``.
         name: The name users type.
         target: ``"module:attribute"`` (imported on first use) or the object.
         plugin: Name of the plugin that registered it.
@@ -134,7 +137,7 @@ class Registry:
         info = PluginInfo(name, version)
         self.plugins[name] = info
         info.hooks = sorted(hc.name for hc in (self.pm.get_hookcallers(plugin) or []))
-        for kind, hook in KINDS.items():
+        for kind, hook in (*KINDS.items(), *((k, h) for h, k in LEGACY_HOOKS.items())):
             caller = getattr(self.pm.hook, hook)
             for impl in caller.get_hookimpls():
                 if impl.plugin is not plugin:

@@ -186,7 +186,7 @@ def drop_partial(out: str) -> int:
 
 def read_committed(folder: str, grid_shape) -> dict:
     """One complete run's record, arrays and marks, as written by the loop."""
-    from topto.updates.marking import Violations
+    from topto.updates.violations import Violations
     from topto.core.measurement import Measurement
 
     try:

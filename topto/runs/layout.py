@@ -19,7 +19,9 @@ import time
 
 import numpy as np
 
-__all__ = ["trajectory_columns", "new_run_dir"]
+from topto.core.errors import ConfigError
+
+__all__ = ["trajectory_columns", "new_run_dir", "prepare_out", "lock"]
 
 
 def trajectory_columns(sample) -> list[tuple[str, np.ndarray]]:
@@ -39,3 +41,38 @@ def new_run_dir(base: str = "runs", label: str = "plan") -> str:
         path = os.path.join(base, f"{label}-{stamp}-{k}")
     os.makedirs(path)
     return path
+
+
+def prepare_out(out: str | None) -> str:
+    """Create the run directory before any work, so a bad --out fails at once."""
+    if out is None:
+        try:
+            return new_run_dir()
+        except OSError as exc:
+            raise ConfigError(f"cannot create a run directory under runs/: {exc.strerror or exc}; "
+                              f"pass --out DIR") from None
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ConfigError(f"--out {out} exists and is not a directory")
+    try:
+        os.makedirs(out, exist_ok=True)
+        probe = os.path.join(out, ".topto-write-test")
+        with open(probe, "w"):
+            pass
+        os.unlink(probe)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the run directory {out}: {exc.strerror or exc}") from None
+    return out
+
+
+def lock(out: str):
+    """Hold ``out/.topto.lock``: two processes never write one run directory at once."""
+    import fcntl
+
+    handle = open(os.path.join(out, ".topto.lock"), "a")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        raise ConfigError(f"{out} is in use by another topto process (a plan or a sweep case running); "
+                          f"wait for it, or stop it first") from None
+    return handle

@@ -1,99 +1,37 @@
-"""Step 2's marking: from a measurement to the grid states to make infeasible.
+"""Marking strategies: the step-2 updates that make grid states infeasible.
 
-A plant's measurement is mapped to the grid by time: each sample lies in one
-segment of the executed trajectory (between columns i and i+1, entered at the
-velocity index ``path[i]``). :func:`find_violations` does that mapping once; a
-:class:`MarkingStrategy` then decides which states to mark. ``paper`` is the
-rule of the paper (Sec. IV-B): the state of every segment with a sample over a
-torque limit on any joint.
+A :class:`MarkingStrategy` is the family of :class:`~topto.updates.base.Update`
+that looks at the newest run only: from its violations (the measurement mapped to
+the grid, :mod:`topto.updates.violations`) it decides which states to mark.
+``paper`` is the rule of the paper (Sec. IV-B): the state of every segment with a
+sample over a torque limit on any joint.
 """
 
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
-from topto.core.arrays import frozen_array
-from topto.core.measurement import Measurement
 from topto.core.problem import PhaseProblem
-from topto.core.trajectory import Trajectory
+from topto.updates.base import Change, Run, Update
+from topto.updates.violations import Violations
 
-__all__ = ["Violations", "find_violations", "MarkingStrategy", "PaperMarking", "ColumnMarking", "ScaledMarking",
+__all__ = ["MarkingStrategy", "PaperMarking", "ColumnMarking", "ScaledMarking",
            "TransitionMarking"]
 
 
-@dataclass(frozen=True, eq=False)
-class Violations:
-    """Where a measurement exceeds the torque limits.
-
-    Attributes:
-        ratio: ``|τ| / τ_limit`` of every sample, shape ``(K, dof)`` [-].
-        over: Samples over a limit on any joint, shape ``(K,)``.
-        segment: Grid segment of every sample, shape ``(K,)``.
-    """
-
-    ratio: np.ndarray
-    over: np.ndarray
-    segment: np.ndarray
-
-    def __post_init__(self):
-        ratio = frozen_array(self.ratio, "ratio", ndim=2)
-        k = ratio.shape[0]
-        object.__setattr__(self, "ratio", ratio)
-        object.__setattr__(self, "over", frozen_array(self.over, "over", shape=(k,), dtype=bool))
-        object.__setattr__(self, "segment", frozen_array(self.segment, "segment", shape=(k,),
-                                                         dtype=np.int64))
-
-    @property
-    def count(self) -> int:
-        """Samples over a limit on any joint."""
-        return int(np.count_nonzero(self.over))
-
-    @property
-    def peak_ratio(self) -> np.ndarray:
-        """Peak ``|τ| / τ_limit`` per joint, shape ``(dof,)`` [-]."""
-        return self.ratio.max(axis=0)
-
-    @property
-    def segments(self) -> np.ndarray:
-        """Distinct segments with a sample over a limit, increasing."""
-        return np.unique(self.segment[self.over])
-
-
-def find_violations(trajectory: Trajectory, measurement: Measurement, torque_limit, *, margin: float = 0.0,
-                    window: int = 1) -> Violations:
-    """Map every measured sample to its grid segment and compare it with the limits.
-
-    Args:
-        trajectory: The trajectory that was executed (its clock starts at 0).
-        measurement: What the plant measured, at any sample times.
-        torque_limit: Per-joint torque limit [N·m].
-        margin: A sample is over when its torque passes ``(1 − margin)`` × the limit: the
-            final trajectory then keeps that fraction of the limit in hand against the
-            sensor's noise [-].
-        window: Odd number of samples of a centred running median of |τ| per joint taken
-            before the comparison (1: none). 3 ignores a single-sample spike (noise) and
-            keeps any excursion of 2 samples or more; it can also hide a real 1-sample peak.
-
-    ``ratio`` (and so the peaks reported) is always the raw ``|τ| / τ_limit``.
-    """
-    ratio = np.abs(measurement.tau) / np.asarray(torque_limit, dtype=float)
-    judged = ratio
-    if window > 1:
-        from scipy.ndimage import median_filter
-
-        judged = median_filter(ratio, size=(window, 1), mode="nearest")
-    return Violations(ratio=ratio, over=np.any(judged > 1.0 - margin, axis=1),
-                      segment=trajectory.segment_at(measurement.t))
-
-
-class MarkingStrategy(abc.ABC):
-    """Chooses the states to mark infeasible after a run with violations."""
+class MarkingStrategy(Update):
+    """Chooses the states to mark infeasible from the newest run's violations."""
 
     #: Registry name.
     name: str = "marking"
+
+    def update(self, problem: PhaseProblem, history: Sequence[Run]) -> Change:
+        """Mark what :meth:`mark` says for the newest run."""
+        run = history[-1]
+        return Change(marks=self.mark(problem, run.learned.path, run.violations))
 
     @abc.abstractmethod
     def mark(self, problem: PhaseProblem, path: np.ndarray, violations: Violations) -> np.ndarray:
@@ -105,9 +43,6 @@ class MarkingStrategy(abc.ABC):
             violations: The measurement mapped to the grid.
         """
 
-    def params(self) -> dict:
-        """JSON-ready parameters, written to ``summary.json``."""
-        return {}
 
 
 def segment_states(problem: PhaseProblem, path: np.ndarray, segments: np.ndarray) -> np.ndarray:

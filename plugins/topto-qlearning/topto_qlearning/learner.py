@@ -164,6 +164,9 @@ class QLearner(Learner):
 
     name = "q-learning"
 
+    seeded = True
+    episode_cap = True
+
     def __init__(self, alpha: float = 1.0, gamma: float = 1.0, epsilon: float = 0.0,
                  init: str = "optimistic", patience: int = 2, tolerance: float = 0.0,
                  max_episodes: int = DEFAULT_MAX_EPISODES, seed: int = 0):

@@ -82,6 +82,12 @@ class ReplayPlant(Plant):
 
     name = "replay"
 
+    @classmethod
+    def from_context(cls, context, **options):
+        """Trajectories are handed out in the run directory; torques are judged against the plan's limits."""
+        return cls(context.robot, control_period=context.control_period, seed=context.seed,
+                   run_dir=context.run_dir, torque_limit=context.torque_limit, **options)
+
     def __init__(self, robot, *, control_period: float = 1e-3, seed: int = 0, run_dir: str | None = None,
                  exchange_dir: str | None = None, wait_s: float = 0.0, poll_s: float = 0.5,
                  max_gap_s: float | None = None, max_position_error: float = 0.05, torque_limit=None):

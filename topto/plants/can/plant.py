@@ -87,6 +87,13 @@ class CanServoPlant(Plant):
 
     name = "can-servo"
 
+    takes_mismatch = True
+
+    @classmethod
+    def from_context(cls, context, **options):
+        """The drives' max torque (0x6072) is the plan's torque trip; its policy, ``--on-trip``."""
+        return super().from_context(context, trip=context.torque_trip, on_trip=context.on_trip, **options)
+
     def __init__(self, robot, *, control_period: float = 1e-3, seed: int = 0, mismatch="default",
                  torque_limit=None, velocity_limit=None, interface: str = "virtual", channel=None,
                  bitrate: int = 1_000_000, host: str = "127.0.0.1", port: int = 29536, node_ids=None,

@@ -1,0 +1,238 @@
+"""The two-step method (DESIGN.md §2), top to bottom, with no file I/O.
+
+1. **Step 1**: learn the time-optimal trajectory on the grid with the kinematic
+   constraints only (no dynamic model).
+2. **Step 2**: run it on the plant, map the measured torques to the grid, let the
+   update change the problem where a limit was exceeded, relearn from the learner's
+   own state, and repeat until a run is clean (``verify`` more clean repeats) or
+   ``max_runs`` runs were made.
+
+The method talks to the outside through an :class:`Observer` (the run directory's
+recorder, :mod:`topto.runs`). Resuming is the same method given the runs already
+made (``history``): it goes on at the decision that followed the newest one.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from topto.core.errors import ConfigError, LearningError, MeasurementPending, PlantError, ToptoError, first_line
+from topto.core.problem import PhaseProblem, build_problem
+from topto.core.safety import SafetyError
+from topto.core.path import Path
+from topto.learners.base import Learner, LearnResult
+from topto.plants.base import Plant
+from topto.updates.base import Run, Update
+from topto.updates.violations import Violations, find_violations
+
+__all__ = ["Method", "Outcome", "Observer", "Stop"]
+
+
+class Observer:
+    """What the method reports as it goes (every method is a no-op here)."""
+
+    def learned_step1(self, learned: LearnResult) -> None:
+        """Step 1's result, before anything runs on the plant."""
+
+    def run_finished(self, run: Run) -> None:
+        """A run measured and updated (its marks made): keep it whatever follows."""
+
+    def run_updated(self, run: Run) -> None:
+        """An earlier session's newest run, updated now (that session could not)."""
+
+    def say(self, message: str) -> None:
+        """A stage starts (for a progress display)."""
+
+
+@dataclass
+class Outcome:
+    """How the method ended: ``status`` (``violation-free``, ``max-interactions``, …), every run, the problem."""
+
+    status: str
+    runs: list[Run]
+    problem: PhaseProblem
+    error: ToptoError | None = None
+
+
+class Stop(Exception):
+    """Ends the method: ``status`` and the one-line ``error`` (None: it ended as it should)."""
+
+    def __init__(self, status: str, error: ToptoError | None):
+        super().__init__(str(error))
+        self.status, self.error = status, error
+
+
+@dataclass
+class Method:
+    """The two-step method on one path, one learner, one plant and one update.
+
+    Attributes:
+        problem: The grid problem of step 1 (kinematic constraints).
+        learner: Learns on the problem; relearns from its own state.
+        path: The geometric path the trajectories follow.
+        plant: Executes trajectories (inside the safety gate and the torque trip).
+        update: Step 2's update, given every run so far.
+        torque_limit: Per-joint limits the measurements are judged against [N·m].
+        max_runs: Most runs on the plant, the step-1 run included.
+        verify: Clean repeats of a clean trajectory before the method ends.
+        margin, window: Judging of the samples (:func:`~topto.updates.violations.find_violations`).
+        go_on_after_trip: A torque trip is a violation to learn from (else the method stops).
+        progress: ``progress(episodes_done, episode_cap)`` while learning.
+    """
+
+    problem: PhaseProblem
+    learner: Learner
+    path: Path
+    plant: Plant
+    update: Update
+    torque_limit: np.ndarray
+    max_runs: int
+    verify: int = 0
+    margin: float = 0.0
+    window: int = 1
+    go_on_after_trip: bool = False
+    progress: Callable[[int, int], None] | None = None
+    observer: Observer = field(default_factory=Observer)
+
+    def run(self, step1: LearnResult | None = None, history: Sequence[Run] = ()) -> Outcome:
+        """Both steps; ``step1`` and ``history``: what earlier sessions did (resume)."""
+        say = self.observer.say
+        if step1 is None:
+            say(f"learning with {self.learner.name}")
+            step1 = self.learner.learn(self.problem, progress=self.progress)
+        self.observer.learned_step1(step1)
+        runs, problem = list(history), self.problem
+        for earlier in runs[:-1]:
+            problem = problem.with_marked(earlier.marked)
+        try:
+            learned, verifying = self._first(runs, problem, step1)
+            while True:
+                if learned is None:          # the newest run's update: relearn on the changed problem
+                    problem = problem.with_marked(runs[-1].marked)
+                    say(f"relearning after run {runs[-1].k} ({int(runs[-1].marked.sum())} states marked)")
+                    learned = self._relearn(problem, runs[-1])
+                k = len(runs)
+                say(f"run {k} on plant {self.plant.name}")
+                run = self._execute(k, learned, verifying)
+                clean = _clean_streak(runs + [run])
+                done, last = clean > self.verify, clean > self.verify or k + 1 >= self.max_runs
+                stop = None
+                if not run.stopped and not last and not run.clean:
+                    try:
+                        run, problem = self._update(problem, runs, run)
+                    except Stop as failed:   # the run is kept all the same
+                        stop = failed
+                runs.append(run)
+                self.observer.run_finished(run)
+                if stop is not None:
+                    raise stop
+                if run.stopped:
+                    raise Stop("plant-failed", PlantError(f"run {k} on plant '{self.plant.name}' failed: "
+                                                          f"{run.fault}"))
+                if last:
+                    return Outcome("violation-free" if done else "max-interactions", runs, problem)
+                learned, verifying = (run.learned, True) if run.clean else (None, False)
+                if clean:
+                    say(f"verifying the trajectory of run {k - clean + 1} ({clean} of {self.verify + 1} clean)")
+        except Stop as stop:
+            return Outcome(stop.status, runs, problem, stop.error)
+
+    def _first(self, runs: list[Run], problem: PhaseProblem, step1: LearnResult):
+        """What to run first: step 1's trajectory, or the decision after the newest earlier run."""
+        if not runs:
+            return step1, False
+        newest, k = runs[-1], runs[-1].k
+        self.observer.say(f"resuming after run {k} ({len(runs)} complete run(s) read back)")
+        if newest.stopped:           # the plant stopped it: run that trajectory again, if the cap allows
+            if k + 1 >= self.max_runs:
+                raise Stop("plant-failed", PlantError(f"run {k} on plant '{self.plant.name}' failed: "
+                                                      f"{newest.fault} (and it was the last of "
+                                                      f"--max-interactions {self.max_runs})"))
+            self.observer.say(f"run {k} was stopped by the plant ({newest.fault}); running its trajectory again")
+            return newest.learned, False
+        clean = _clean_streak(runs)
+        if clean > self.verify or k + 1 >= self.max_runs:
+            raise Stop("violation-free" if clean > self.verify else "max-interactions", None)
+        if newest.clean:
+            return newest.learned, True
+        if not newest.marked.any():  # an earlier session could not update after it: try again
+            runs[-1], problem = self._update(problem, runs[:-1], newest)
+            self.observer.run_updated(runs[-1])
+        return None, False
+
+    def _execute(self, k: int, learned: LearnResult, verifying: bool) -> Run:
+        """Run ``learned``'s trajectory on the plant and judge what it measured (no marks yet)."""
+        trajectory = learned.trajectory(self.problem, self.path)
+        t0 = time.perf_counter()
+        fault: PlantError | None = None
+        try:
+            measurement = self.plant.execute(trajectory)
+        except SafetyError as exc:
+            raise Stop("refused", SafetyError(f"run {k} refused: {exc}")) from None
+        except MeasurementPending as exc:
+            raise Stop("awaiting-measurement", MeasurementPending(f"run {k}: {exc}")) from None
+        except PlantError as exc:
+            if exc.measurement is None or exc.measurement.dof != self.torque_limit.size:
+                raise Stop("plant-failed", PlantError(f"run {k} on plant '{self.plant.name}' failed: {exc}")) from None
+            measurement, fault = exc.measurement, exc
+        except (ToptoError, ValueError, ArithmeticError, RuntimeError) as exc:
+            raise Stop("plant-failed", PlantError(f"run {k} on plant '{self.plant.name}' failed: "
+                                                  f"{first_line(exc)}")) from None
+        plant_s = time.perf_counter() - t0
+        violations = find_violations(trajectory, measurement, self.torque_limit, margin=self.margin,
+                                     window=self.window)
+        goes_on = fault is not None and fault.kind == "over-torque" and self.go_on_after_trip
+        if goes_on:
+            # The torque trip at the last sample is a violation, even when that sample's
+            # reading (noise, bias) is just under the limit.
+            over = violations.over.copy()
+            over[-1] = True
+            violations = Violations(violations.ratio, over, violations.segment)
+        return Run(k, learned, trajectory, measurement, violations, np.zeros(self.problem.grid.shape, bool),
+                   plant_s, verifying, None if fault is None else str(fault), fault is not None and not goes_on)
+
+    def _update(self, problem: PhaseProblem, earlier: list[Run], run: Run) -> tuple[Run, PhaseProblem]:
+        """The update's change after ``run``, checked: ``run`` with its marks (never in the start or
+        goal column) and the problem with the new constraints, if any (the marks are applied on relearning)."""
+        try:
+            change = self.update.update(problem, [*earlier, run])
+        except ToptoError as exc:
+            raise Stop("marking-failed", ConfigError(str(exc))) from None
+        if change.constraints is not None:
+            problem = build_problem(change.constraints, *problem.grid.shape).with_marked(problem.marked)
+        marks = np.zeros(problem.grid.shape, bool) if change.marks is None else np.asarray(change.marks)
+        if marks.shape != problem.grid.shape or marks.dtype != bool:
+            raise Stop("marking-failed", ConfigError(
+                f"update '{self.update.name}' returned a {marks.dtype} array of shape {marks.shape}, "
+                f"not a boolean mask of the grid {problem.grid.shape}"))
+        marks = marks.copy()
+        marks[0, :] = marks[-1, :] = False
+        marks &= ~problem.marked
+        if not marks.any() and change.constraints is None:
+            raise Stop("marking-stuck", LearningError(
+                f"run {run.k} exceeded the torque limits but update '{self.update.name}' marked no new state"))
+        return run.with_marked(marks), problem
+
+    def _relearn(self, problem: PhaseProblem, failed: Run) -> LearnResult:
+        """Learn again on the changed problem, continuing from the learner's state."""
+        try:
+            learned = self.learner.learn(problem, state=failed.learned.state, progress=self.progress)
+            learned.trajectory(problem, self.path)
+        except (ToptoError, ValueError) as exc:
+            raise Stop("relearn-failed", LearningError(f"relearning after run {failed.k}: "
+                                                       f"{first_line(exc)}")) from None
+        return learned
+
+
+def _clean_streak(runs: Sequence[Run]) -> int:
+    """Clean runs in a row at the end of ``runs`` (of one trajectory: a relearn breaks the streak)."""
+    count = 0
+    for run in reversed(runs):
+        if not run.clean:
+            break
+        count += 1
+    return count

@@ -1,0 +1,103 @@
+"""The step-2 update interface: what the runs made so far change in the problem.
+
+After a run with violations, the method (:mod:`topto.method`) asks the update for a
+:class:`Change`, given the problem the run's trajectory was learnt on and the
+**whole history** of runs (every trajectory, measurement, violation and mark so
+far, the newest last). A change marks grid states infeasible, replaces the
+constraint set (rows linear in s̈ and ṡ², e.g. learnt torque rows), or both; the
+learner then relearns on the changed problem from its saved state.
+
+The marking strategies of the paper and after it (:mod:`topto.updates.marking`)
+are the family of updates that look at the newest run only.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from topto.core.constraints import ConstraintSet
+from topto.core.measurement import Measurement
+from topto.core.problem import PhaseProblem
+from topto.core.trajectory import Trajectory
+from topto.learners.base import LearnResult
+from topto.updates.violations import Violations
+
+__all__ = ["Run", "Change", "Update"]
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """One run on the plant: the trajectory, what was measured, and what it changed.
+
+    Attributes:
+        k: Run number (0: the step-1 trajectory).
+        learned: The learning result the trajectory came from.
+        trajectory: The executed trajectory.
+        measurement: What the plant measured.
+        violations: The measurement mapped to the grid.
+        marked: States this run's update marked, boolean ``(N, M)`` (all False if none).
+        plant_s: Wall time of the execution [s].
+        verification: A repeat of the previous run's trajectory (``--verify``).
+        fault: Why the plant stopped or tripped during the run (None: it ran to the end).
+        stopped: The plant stopped the run at the fault (else it tripped, and the trip's
+            samples count as violations).
+    """
+
+    k: int
+    learned: LearnResult
+    trajectory: Trajectory
+    measurement: Measurement
+    violations: Violations
+    marked: np.ndarray
+    plant_s: float
+    verification: bool = False
+    fault: str | None = None
+    stopped: bool = False
+
+    @property
+    def clean(self) -> bool:
+        """Ran to the end with no sample over a limit."""
+        return self.violations.count == 0 and self.fault is None
+
+    def with_marked(self, marked: np.ndarray) -> "Run":
+        """The same run with the states its update marked."""
+        return Run(self.k, self.learned, self.trajectory, self.measurement, self.violations,
+                   np.asarray(marked, dtype=bool), self.plant_s, self.verification, self.fault, self.stopped)
+
+
+@dataclass(frozen=True, eq=False)
+class Change:
+    """What an update changes in the problem.
+
+    Attributes:
+        marks: States to make infeasible, boolean ``(N, M)``, or None.
+        constraints: A constraint set replacing the problem's (its rows are discretised
+            again on the same grid; marks made so far are kept), or None.
+    """
+
+    marks: np.ndarray | None = None
+    constraints: ConstraintSet | None = None
+
+
+class Update(abc.ABC):
+    """Step 2's update: from the runs made so far to a change of the problem."""
+
+    #: Registry name.
+    name: str = "update"
+
+    @abc.abstractmethod
+    def update(self, problem: PhaseProblem, history: Sequence[Run]) -> Change:
+        """The change to make after the newest run ``history[-1]``, which exceeded a limit.
+
+        Args:
+            problem: The problem the newest run's trajectory was learnt on.
+            history: Every run so far, oldest first (step 1's run is ``history[0]``).
+        """
+
+    def params(self) -> dict:
+        """JSON-ready parameters, written to ``summary.json``."""
+        return {}
