@@ -137,10 +137,10 @@ def test_measured_torques_are_the_backing_plants_within_the_quantisation(recorde
     assert m.info["partial"] is False and m.info["cycle_s"] == pytest.approx(2e-3)
 
 
-def _plan(tmp_path, **options):
-    config = PlanConfig(path="line", plant="can-servo", learner="dp", out=str(tmp_path), max_interactions=20,
-                        plant_options=options)
-    return config
+def _plan(tmp_path, trip=None, on_trip="stop", **options):
+    """A can-servo plan; ``trip`` and ``on_trip`` are the plan's torque trip (every plant's)."""
+    return PlanConfig(path="line", plant="can-servo", learner="dp", out=str(tmp_path), max_interactions=20,
+                      plant_options=options, on_trip=on_trip, **({} if trip is None else {"torque_trip": trip}))
 
 
 def test_topto_plan_can_servo_line_ends_violation_free(tmp_path):
@@ -164,7 +164,7 @@ def test_over_torque_trip_stops_the_loop_and_keeps_the_partial_run(tmp_path):
     from topto.app.cli import app
 
     result = CliRunner().invoke(app, ["plan", "--plant", "can-servo", "--path", "line", "--learner", "dp",
-                                      "--plant-opt", "trip=1.0", "--out", str(tmp_path)])
+                                      "--torque-trip", "1.0", "--out", str(tmp_path)])
     lines = [ln for ln in result.stderr.splitlines() if ln.startswith("topto:")]
     assert result.exit_code == 2 and len(lines) == 1
     assert re.search(r"node 2 \(joint2\): EMCY 0x8311 excess torque .*samples before it are kept", lines[0])

@@ -303,7 +303,7 @@ def test_a_cut_off_run_can_mark_and_go_on(tmp_path):
     from topto.app.plan import PlanConfig, plan
 
     result = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path), max_interactions=30,
-                             plant_options={"torque_ceiling": 1.0, "on_trip": "mark"}))
+                             torque_trip=1.0, on_trip="mark"))
     runs = result.summary["interactions"]
     assert runs[0]["partial"] is True and result.summary["final"]["status"] == "violation-free"
 

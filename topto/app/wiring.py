@@ -121,6 +121,8 @@ def create(checked: Checked, kind: str, *args, **kwargs):
         unknown = re.search(r"unexpected keyword argument '(\w+)'", str(exc))
         if unknown:
             raise ConfigError(f"{kind} '{name}' has no option {unknown.group(1)}") from None
+        if "takes no arguments" in str(exc) and kwargs:
+            raise ConfigError(f"{kind} '{name}' has no option {', '.join(sorted(kwargs))} (it takes none)") from None
         raise ConfigError(f"{kind} '{name}' (plugin {entry.plugin}) could not be created: "
                           f"{first_line(exc)}") from None
     except (ValueError, ArithmeticError) as exc:

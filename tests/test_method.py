@@ -1,0 +1,135 @@
+"""The two-step method (topto/method.py): its updates see every run, change the problem in more
+than one way, and the module stays readable (short, no file I/O)."""
+
+from __future__ import annotations
+
+import ast
+import json
+import os
+import types
+
+import numpy as np
+import pytest
+
+from topto import hookimpl
+from topto.app.plan import PlanConfig, plan
+from topto.core.constraints import KinematicConstraints
+from topto.core.problem import build_problem
+from topto.learners.dp import DPLearner
+from topto.method import Method, Observer
+from topto.paths.cartesian import cosine
+from topto.plants.context import PlantContext
+from topto.plants.mismatch import load_profile
+from topto.plants.pinocchio_plant import PinocchioPlant
+from topto.plants.wrappers import wrap
+from topto.plugins import Registry
+from topto.robots.limits import resolve_limits
+from topto.robots.robot import load_robot
+from topto.updates.base import Change, Update
+from topto.updates.marking import PaperMarking
+
+METHOD = os.path.join(os.path.dirname(__file__), os.pardir, "topto", "method.py")
+#: Torque limits low enough that step 1 exceeds them on the nominal-model plant (N·m).
+TORQUE = [104, 103, 30, 8, 6.5, 6.5]
+
+
+class HistoryProbe(PaperMarking):
+    """Test fake: the paper's marking, recording how many runs each call was shown."""
+
+    name = "history-probe"
+    seen: list = []
+
+    def update(self, problem, history):
+        HistoryProbe.seen.append([run.k for run in history])
+        return super().update(problem, history)
+
+
+def _registry(name, target):
+    plugin = types.ModuleType("probe_plugin")
+    plugin.register_updates = hookimpl(lambda register: register(name, target, summary="test fake"),
+                                       specname="register_updates")
+    reg = Registry.from_entry_points(autoload=False)
+    reg.add_plugin(plugin, "probe", "0")
+    return reg
+
+
+def test_a_third_party_update_sees_every_run_so_far_and_acts_like_the_marking_it_wraps(tmp_path):
+    HistoryProbe.seen = []
+    common = dict(path="cosine", learner="dp", torque=TORQUE, max_interactions=20)
+    probed = plan(PlanConfig(**common, update="history-probe", out=str(tmp_path / "probe")),
+                  registry=_registry("history-probe", HistoryProbe))
+    paper = plan(PlanConfig(**common, update="paper", out=str(tmp_path / "paper")))
+    runs = len(probed.interactions)
+    assert runs >= 3, "the case must need several updates to show the history"
+    assert HistoryProbe.seen == [list(range(k + 1)) for k in range(runs - 1)]
+    assert [r["T"] for r in probed.summary["interactions"]] == [r["T"] for r in paper.summary["interactions"]]
+    assert probed.summary["final"]["status"] == paper.summary["final"]["status"]
+
+
+class Slower(Update):
+    """Test fake: an update that replaces the constraint rows (halved accelerations) and marks nothing."""
+
+    name = "slower"
+
+    def __init__(self, path, limits):
+        self.constraints = KinematicConstraints(path, limits["velocity"], limits["acceleration"] * 0.5)
+
+    def update(self, problem, history):
+        return Change(constraints=self.constraints)
+
+
+class Collect(Observer):
+    def __init__(self):
+        self.runs = []
+
+    def run_finished(self, run):
+        self.runs.append(run)
+
+
+def test_an_update_can_replace_the_constraint_rows_and_the_method_relearns_on_them():
+    robot = load_robot("topto6")
+    limits = resolve_limits(robot, torque=TORQUE)
+    path = cosine(robot)
+    problem = build_problem(KinematicConstraints(path, limits["velocity"], limits["acceleration"]), 120, 120)
+    context = PlantContext(robot, 1e-3, 0, limits["torque"], limits["velocity"], limits["acceleration"],
+                           load_profile("none"))
+    seen = Collect()
+    with wrap(PinocchioPlant.from_context(context), context) as plant:
+        outcome = Method(problem, DPLearner(), path, plant, Slower(path, limits), limits["torque"], max_runs=2,
+                         observer=seen).run()
+    assert [run.k for run in seen.runs] == [0, 1] and outcome.status in ("max-interactions", "violation-free")
+    first, second = seen.runs
+    assert not first.clean and not first.marked.any()
+    assert second.learned.T > first.learned.T * 1.2      # halved accelerations: a slower time law
+    assert np.max(np.abs(second.trajectory.sample(1e-3).qdd) / limits["acceleration"]) < 0.8
+
+
+def test_the_method_module_is_short_and_does_no_file_io():
+    source = open(METHOD, encoding="utf-8").read()
+    assert len(source.splitlines()) < 250
+    imported = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            imported |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            imported.add(node.module.split(".")[0])
+    assert not imported & {"os", "json", "pathlib", "shutil", "io"}, imported
+    assert "open(" not in source and "print(" not in source
+
+
+def test_plan_is_wiring_of_under_a_hundred_lines():
+    from topto.app import plan as module
+
+    tree = ast.parse(open(module.__file__, encoding="utf-8").read())
+    fn = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "plan")
+    body_start = fn.body[1].lineno if isinstance(fn.body[0], ast.Expr) else fn.body[0].lineno   # after the docstring
+    assert fn.end_lineno - body_start < 100
+
+
+def test_a_bad_update_option_is_one_line(tmp_path):
+    from topto.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="update 'paper' has no option power"):
+        plan(PlanConfig(path="cosine", learner="dp", out=str(tmp_path), update="paper",
+                        update_options={"power": 1}))
+    assert not os.path.exists(tmp_path / "summary.json") or json.load(open(tmp_path / "summary.json"))
