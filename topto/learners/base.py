@@ -3,18 +3,23 @@
 from __future__ import annotations
 
 import abc
+import dataclasses
+import re
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Union
 
 import numpy as np
 
 from topto.core.problem import PhaseProblem
 from topto.core.trajectory import Trajectory
 
-__all__ = ["Learner", "LearnResult", "Progress", "reachable_column"]
+__all__ = ["Learner", "LearnResult", "Progress", "StateValue", "expect_array", "reachable_column"]
 
 #: ``progress(done, total)``: episodes run so far and the episode cap.
 Progress = Callable[[int, int], None]
+#: One value of an encoded learner state: an array (any dtype but object) or a JSON scalar.
+StateValue = Union[np.ndarray, bool, int, float, str]
+_STATE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,6 +92,99 @@ class Learner(abc.ABC):
     def params(self) -> dict:
         """JSON-ready hyper-parameters, written to ``summary.json``."""
         return {}
+
+    # -- state codec: how a run directory keeps ``LearnResult.state`` (arrays, JSON) ---------
+    #: The dataclass of this learner's state, rebuilt by the default :meth:`decode_state`
+    #: from its fields (None: the state is None or a dict of arrays and JSON scalars).
+    state_type: type | None = None
+
+    def encode_state(self, state: Any) -> dict[str, StateValue]:
+        """``state`` as named values that a checkpoint stores as plain arrays and JSON.
+
+        Each value is a NumPy array of a plain dtype (numbers, bool, fixed-length
+        strings; never ``object``), kept bit for bit in an ``.npz``, or a JSON scalar
+        (bool, int, float, str, or a list of them), kept in the checkpoint's JSON.
+        Names: letters, digits, ``_ . -``. A value None is left out (the field takes
+        its default when decoded). The default handles ``None`` (→ ``{}``), a dict of
+        such values, and an instance of :attr:`state_type`, a dataclass (its fields).
+
+        Raises:
+            TypeError: the state cannot be encoded. The run still goes on and is
+                recorded; only resuming it from its checkpoint is refused.
+        """
+        if state is None:
+            return {}
+        if self.state_type is not None and type(state) is self.state_type and dataclasses.is_dataclass(state):
+            items = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
+        elif isinstance(state, dict):
+            items = dict(state)
+        else:
+            raise TypeError(f"a {type(state).__name__} (learner '{self.name}' has no codec for it)")
+        return {_state_name(k): _state_value(k, v) for k, v in items.items() if v is not None}
+
+    def decode_state(self, arrays: dict[str, StateValue]) -> Any:
+        """The state that :meth:`encode_state` turned into ``arrays`` (its inverse).
+
+        ``arrays`` comes from a file, which anyone may have written: a learner checks
+        dtypes, shapes and index ranges here before its kernels use them. The default
+        rebuilds :attr:`state_type` from its fields (names checked, values not: a
+        learner whose kernels index with them overrides this and checks them), and
+        otherwise returns the dict itself (None for an empty one).
+
+        Raises:
+            ValueError: the values do not make a state of this learner.
+        """
+        arrays = dict(arrays)
+        if self.state_type is None:
+            return arrays or None
+        names = {f.name: f for f in dataclasses.fields(self.state_type)}
+        unknown = sorted(set(arrays) - set(names))
+        missing = sorted(n for n, f in names.items() if n not in arrays and f.default is dataclasses.MISSING
+                         and f.default_factory is dataclasses.MISSING)
+        if unknown or missing:
+            raise ValueError(f"not a {self.name} state (unknown: {', '.join(unknown) or '-'}; "
+                             f"missing: {', '.join(missing) or '-'})")
+        return self.state_type(**arrays)
+
+
+def _state_name(name) -> str:
+    if not isinstance(name, str) or not _STATE_NAME.fullmatch(name):
+        raise TypeError(f"state name {name!r} is not letters, digits and _ . - (at most 100)")
+    return name
+
+
+def _state_value(name: str, value) -> StateValue:
+    """``value`` if a checkpoint can keep it exactly as plain data; TypeError otherwise."""
+    if isinstance(value, np.generic):
+        value = np.asarray(value)
+    if isinstance(value, np.ndarray):
+        if value.dtype.hasobject:
+            raise TypeError(f"state value '{name}' is an array of Python objects")
+        return value
+    if isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, (list, tuple)):
+        items = [v.item() if isinstance(v, np.generic) else v for v in value]
+        if all(isinstance(v, (bool, int, float, str)) for v in items):
+            return items
+    raise TypeError(f"state value '{name}' is a {type(value).__name__}, not an array or a JSON scalar")
+
+
+def expect_array(value, name: str, dtype, shape: tuple | None = None, learner: str = "learner") -> np.ndarray:
+    """``value`` if it is an array of ``dtype`` and ``shape`` (None entries: any size); else ValueError.
+
+    For :meth:`Learner.decode_state`: a state read from a file is checked before a kernel
+    indexes with it.
+    """
+    ok = isinstance(value, np.ndarray) and value.dtype == np.dtype(dtype)
+    if ok and shape is not None:
+        ok = value.ndim == len(shape) and all(w is None or w == v for w, v in zip(shape, value.shape))
+    if not ok:
+        got = (f"{value.dtype} array of shape {value.shape}" if isinstance(value, np.ndarray)
+               else type(value).__name__)
+        want = "" if shape is None else f" of shape ({', '.join('*' if w is None else str(w) for w in shape)})"
+        raise ValueError(f"{learner} state: '{name}' is a {got}, not a {np.dtype(dtype)} array{want}")
+    return value
 
 
 def reachable_column(problem: PhaseProblem) -> int:
