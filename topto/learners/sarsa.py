@@ -184,3 +184,42 @@ class SarsaLearner(Learner):
             history=np.column_stack([hist_ep[:h], hist_t[:h]]),
             stall_resets=int(ctrl[K.C_STALL_RESETS]), successes=int(ctrl[K.C_SUCCESSES]),
             state=state)
+
+    # -- state codec (run-directory checkpoints; see Learner.encode_state) ----------------
+    state_type = SarsaState
+
+    def decode_state(self, arrays) -> SarsaState:
+        """A :class:`SarsaState` from a checkpoint, checked so that the kernels stay in bounds."""
+        state = super().decode_state(arrays)
+        _check_state(state, self.name)
+        return state
+
+
+def _check_state(state: SarsaState, name: str) -> None:
+    """ValueError unless ``state``'s blocks are laid out as ``_kernels.make_blocks`` lays them
+    out: the kernels index ``blk`` with its headers, unchecked."""
+    from topto.learners.base import expect_array
+
+    widths = expect_array(state.widths, "widths", np.int64, (None, None), name)
+    expect_array(state.offsets, "offsets", np.int64, widths.shape, name)
+    blk = expect_array(state.blk, "blk", np.float64, (None,), name)
+    expect_array(state.rng, "rng", np.uint64, (1,), name)
+    if state.saved is not None:
+        expect_array(state.saved, "saved", np.int32, (widths.shape[0] + 1,), name)
+    if widths.size == 0 or widths.min() < 0:
+        raise ValueError(f"{name} state: negative or no action counts")
+    order = (K.B_HEAD + widths).T.ravel()
+    ends = np.cumsum(order)
+    if blk.size != ends[-1] or not np.array_equal(state.offsets, (ends - order).reshape(widths.shape[::-1]).T):
+        raise ValueError(f"{name} state: the Q table's layout does not match its action counts")
+    lo, hi, top = (blk[state.offsets + h] for h in (K.B_LO, K.B_HI, K.B_TOP))
+    m = widths.shape[1]
+    with np.errstate(invalid="ignore"):
+        whole = np.isfinite(lo) & np.isfinite(hi) & np.isfinite(top) & (lo == np.round(lo)) & (hi == np.round(hi)) \
+            & (top == np.round(top)) & (np.abs(lo) < 2 ** 31) & (np.abs(hi) < 2 ** 31) & (np.abs(top) < 2 ** 31)
+    if not whole.all():
+        raise ValueError(f"{name} state: a Q table header is not an integer")
+    some = widths > 0
+    if not (np.array_equal(np.maximum(hi - lo + 1, 0), widths) and np.all(top <= hi)
+            and np.all(lo[some] >= 0) and np.all(hi[some] <= m - 1)):
+        raise ValueError(f"{name} state: a Q table header is outside the grid's action ranges")

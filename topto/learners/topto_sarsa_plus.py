@@ -95,3 +95,17 @@ class ToptoSarsaPlusLearner(Learner):
         return LearnResult(learner=self.name, path=path, T=total, status="converged", episodes=episodes,
                            learn_s=elapsed, first_success_episode=episodes, first_success_s=elapsed,
                            history=np.array([[episodes, total]]), successes=1, state=state)
+
+    # -- state codec (run-directory checkpoints; see Learner.encode_state) ----------------
+    state_type = PlusState
+
+    def decode_state(self, arrays) -> PlusState:
+        """A :class:`PlusState` from a checkpoint, its shapes checked (the kernel indexes with them)."""
+        from topto.learners.base import expect_array
+
+        state = super().decode_state(arrays)
+        top = expect_array(state.top, "top", np.int32, (None, None), self.name)
+        grid = (top.shape[0] + 1, top.shape[1])
+        expect_array(state.dead, "dead", np.bool_, grid, self.name)
+        expect_array(state.feasible, "feasible", np.bool_, grid, self.name)
+        return state

@@ -284,3 +284,40 @@ class QLearner(Learner):
             first_success_episode=first if first > 0 else None, first_success_s=first_s,
             history=np.column_stack([hist_ep[:h].astype(float), hist_t[:h]]),
             successes=int(ctrl[K.C_SUCCESSES]), state=state)
+
+    # -- state codec (run-directory checkpoints; see topto's Learner.encode_state) ---------
+    state_type = QState
+
+    def decode_state(self, arrays) -> QState:
+        """A :class:`QState` from a checkpoint, checked so that the kernels stay in bounds
+        (they index ``q`` with ``off``, ``qlo``, ``qhi`` and ``arg``, unchecked)."""
+        from topto.learners.base import expect_array
+
+        arrays = dict(arrays)
+        shape = arrays.get("shape")
+        if (not isinstance(shape, list) or len(shape) != 2
+                or not all(isinstance(w, int) and not isinstance(w, bool) and w >= 2 for w in shape)):
+            raise ValueError(f"q-learning state: shape {shape!r} is not a grid size")
+        arrays["shape"] = n, m = tuple(shape)
+        state = super().decode_state(arrays)
+        if state.init not in _INITS:
+            raise ValueError(f"q-learning state: init {state.init!r} is not one of {', '.join(_INITS)}")
+        seg = (n - 1, m)
+        lo, hi = (expect_array(getattr(state, k), k, np.int32, seg, self.name) for k in ("lo", "hi"))
+        qlo, qhi = (expect_array(getattr(state, k), k, np.int32, seg, self.name) for k in ("qlo", "qhi"))
+        off = expect_array(state.off, "off", np.int64, seg, self.name)
+        q = expect_array(state.q, "q", np.float32, (None,), self.name)
+        expect_array(state.v, "v", np.float32, (n, m), self.name)
+        arg = expect_array(state.arg, "arg", np.int32, seg, self.name)
+        expect_array(state.feasible, "feasible", np.bool_, (n, m), self.name)
+        expect_array(state.rng, "rng", np.uint64, (1,), self.name)
+        if state.saved is not None:
+            expect_array(state.saved, "saved", np.int32, (n,), self.name)
+        stored = qlo <= qhi
+        want_off, size = K.make_offsets(qlo, qhi)
+        if size != q.size or not np.array_equal(off, want_off):
+            raise ValueError("q-learning state: the Q table's layout does not match its stored ranges")
+        if not (np.all(qlo[stored] >= np.maximum(lo[stored], 0)) and np.all(qhi[stored] <= np.minimum(hi[stored], m - 1))
+                and np.all((arg == -1) | (stored & (arg >= qlo) & (arg <= qhi)))):
+            raise ValueError("q-learning state: a stored range or greedy action is outside the action ranges")
+        return state
