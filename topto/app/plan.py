@@ -559,7 +559,7 @@ def _steps(config, reg, out, robot, limits, path, path_name, path_file, constrai
            profile, plant_factory, warm_s, digest, resume, say, progress, on_interaction) -> PlanResult:
     """Step 1 (or read it back), then the loop on the plant, then the baselines."""
     runs = config.max_interactions
-    earlier = _Earlier.read(out, digest, config.learner, problem, path) if resume else _Earlier()
+    earlier = _Earlier.read(out, digest, learner, problem, path) if resume else _Earlier()
     if earlier.step1 is not None:
         learned = earlier.step1
         say(f"step 1 read back from {STEP1_FILE}; {len(earlier.interactions)} complete run(s) on the plant")
@@ -615,7 +615,7 @@ def _steps(config, reg, out, robot, limits, path, path_name, path_file, constrai
         "final": None,
     }
     if earlier.step1 is None:
-        save_learned(os.path.join(out, STEP1_FILE), learned, digest)
+        save_learned(os.path.join(out, STEP1_FILE), learned, digest, learner)
     else:
         summary["created"] = earlier.created or summary["created"]
         summary["resumed"] = earlier.resumed + [{"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -694,7 +694,7 @@ class _Earlier:
     baselines: dict = field(default_factory=dict)
 
     @classmethod
-    def read(cls, out: str, digest: str, learner: str, problem, path) -> "_Earlier":
+    def read(cls, out: str, digest: str, learner, problem, path) -> "_Earlier":
         """Read back ``out``; runs killed before they completed are deleted (they run again)."""
         drop_partial(out)
         folders = committed_folders(out)
@@ -751,7 +751,7 @@ class _Loop:
 
     def run(self, problem, learner, learned, path, trajectory, sample, runs, say, progress, done=()):
         """Run, mark and relearn until done; ``done``: the complete runs of an earlier session."""
-        self.problem = problem
+        self.problem, self.learner = problem, learner       # the learner encodes its state's checkpoint
         interactions: list[Interaction] = list(done)
         clean = 0                 # clean runs in a row of the current trajectory
         for step in interactions:
@@ -926,7 +926,7 @@ class _Loop:
                    ("tau", measurement.tau), ("error", reference.q - measurement.q)], names)
         self._write_marks(writer.path, step)
         save_learned(writer.path(LEARNED_FILE), step.learn, self.digest, keep_state=False)
-        save_state(writer.path(STATE_FILE), step.learn, self.digest)
+        save_state(writer.path(STATE_FILE), step.learn, self.digest, self.learner)
         record = step.record()
         write_json(writer.path(RECORD_FILE), record)
         folder = writer.commit()

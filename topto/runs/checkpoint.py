@@ -2,33 +2,41 @@
 
 Besides the human-readable CSVs, a run directory holds:
 
-- ``step1.ckpt``: step 1's learning result, with the learner's own state;
+- ``step1.npz``: step 1's learning result, with the learner's own state;
 - ``interactions/NNN/`` for every complete run on the plant, committed as a whole:
   its files are written into ``interactions/.NNN.partial`` (each one fsynced) and
   the folder is then renamed to ``NNN``. A rename is atomic, so after a crash, a
   kill -9 or a power cut a run's folder either exists with every file or not at all.
   Each folder holds ``record.json`` (its ``summary.json`` entry), ``run.npz`` (the
   measurement, its violations and the states it marked, bit for bit),
-  ``learned.ckpt`` (the learning result whose trajectory it ran) and
-  ``state.ckpt`` (the learner's state, which relearning continues from: it can be
+  ``learned.npz`` (the learning result whose trajectory it ran) and
+  ``state.npz`` (the learner's state, which relearning continues from: it can be
   tens of MB, so it is kept in the newest folder only).
 
-A ``.ckpt`` file is a zlib-compressed pickle: read it only from run directories you
-trust, as any pickle. It records the topto version and a fingerprint of the
-problem (robot, path, limits, grid), and is refused when either differs from the
-run being resumed, so two configurations are never mixed.
+A checkpoint (``step1.npz``, ``learned.npz``, ``state.npz``) is a NumPy ``.npz`` of
+plain arrays (object arrays are neither written nor read) with one member
+``checkpoint``, a JSON text: the format, the topto version, a fingerprint of the
+problem (robot, path, limits, grid), the learning result's scalars and the
+state's JSON scalars. Opening a run directory, even one from someone else, can
+therefore never run code. A learner turns its state into arrays and back with :meth:`Learner.encode_state`
+and :meth:`Learner.decode_state`; the class rebuilt is the learner's own, never
+one named in a file. A state that cannot be encoded is recorded as such: the run
+goes on, and resuming it is refused in one line.
+
+A checkpoint is refused when its version or fingerprint differs from the run being
+resumed, so two configurations are never mixed; a run directory of topto 0.1.0,
+whose checkpoints were ``.ckpt`` files, is refused without opening them.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
 import os
-import pickle
 import shutil
 import zipfile
-import zlib
 
 import numpy as np
 
@@ -36,17 +44,28 @@ from topto import __version__
 from topto.core.errors import ConfigError
 from topto.core.files import atomic_write_bytes, fsync_dir
 
-__all__ = ["CHECKPOINT_SCHEMA", "STEP1_FILE", "fingerprint", "save_learned", "save_state", "load_learned",
+__all__ = ["CHECKPOINT_SCHEMA", "STEP1_FILE", "LEARNED_FILE", "STATE_FILE", "LEGACY_FILES", "fingerprint",
+           "save_learned", "save_state", "load_learned", "check_run_dir", "refuse_legacy",
            "InteractionWriter", "committed_folders", "read_committed", "drop_partial", "write_run_arrays"]
 
-CHECKPOINT_SCHEMA = 1
-STEP1_FILE = "step1.ckpt"
-LEARNED_FILE = "learned.ckpt"
-STATE_FILE = "state.ckpt"
+#: 2: ``.npz`` with a JSON member (schema 1, topto 0.1.0: ``.ckpt``, never read).
+CHECKPOINT_SCHEMA = 2
+CHECKPOINT_FORMAT = "topto-checkpoint"
+STEP1_FILE = "step1.npz"
+LEARNED_FILE = "learned.npz"
+STATE_FILE = "state.npz"
+#: Checkpoints of topto 0.1.0: refused by name, never opened.
+LEGACY_FILES = ("step1.ckpt", "learned.ckpt", "state.ckpt")
 RUN_FILE = "run.npz"
 RECORD_FILE = "record.json"
 INTERACTIONS = "interactions"
 _PARTIAL = ".partial"
+#: The member of a checkpoint holding its JSON header.
+_META = "checkpoint"
+#: Prefix of the state's arrays in a checkpoint.
+_STATE = "state."
+#: The learning result's arrays; its other fields (but ``state``) are JSON scalars.
+_RESULT_ARRAYS = ("path", "history")
 
 
 def fingerprint(problem, robot, path_q: np.ndarray, limits: dict) -> str:
@@ -61,59 +80,240 @@ def fingerprint(problem, robot, path_q: np.ndarray, limits: dict) -> str:
     return h.hexdigest()
 
 
-def save_learned(file: str, learned, fingerprint: str, *, keep_state: bool = True) -> None:
-    """Write a learning result (with the learner's state unless ``keep_state`` is False)."""
-    if not keep_state:
-        learned = dataclasses.replace(learned, state=None)
-    _dump(file, learned, fingerprint)
+def save_learned(file: str, learned, fingerprint: str, learner=None, *, keep_state: bool = True) -> None:
+    """Write a learning result, with the learner's state unless ``keep_state`` is False.
+
+    Args:
+        learner: The :class:`~topto.learners.base.Learner` that encodes the state
+            (needed only when a state is kept).
+    """
+    meta, arrays = {"kind": "learned", "result": {}}, {}
+    for f in dataclasses.fields(learned):
+        value = getattr(learned, f.name)
+        if f.name == "state":
+            continue
+        if f.name in _RESULT_ARRAYS:
+            arrays[f.name] = np.asarray(value)
+        else:
+            meta["result"][f.name] = value.item() if isinstance(value, np.generic) else value
+    state = learned.state if keep_state else None
+    meta["state"] = _encode(state, learner, arrays)
+    _dump(file, meta, arrays, fingerprint)
 
 
-def save_state(file: str, learned, fingerprint: str) -> None:
-    """Write the learner's state of ``learned`` alone (what relearning continues from)."""
-    _dump(file, learned.state, fingerprint)
+def save_state(file: str, learned, fingerprint: str, learner) -> None:
+    """Write the learner's state of ``learned`` alone (what relearning continues from),
+    encoded by ``learner`` (:meth:`~topto.learners.base.Learner.encode_state`)."""
+    arrays: dict = {}
+    meta = {"kind": "state", "state": _encode(learned.state, learner, arrays)}
+    _dump(file, meta, arrays, fingerprint)
 
 
-def load_learned(file: str, fingerprint: str, learner: str, state_file: str | None = None):
+def load_learned(file: str, fingerprint: str, learner, state_file: str | None = None):
     """The learning result in ``file`` (its state from ``state_file`` when given).
 
+    Args:
+        learner: The :class:`~topto.learners.base.Learner` of the run, which decodes
+            the state (:meth:`~topto.learners.base.Learner.decode_state`).
+
     Raises:
-        ConfigError: the file is missing or unreadable, or belongs to another version,
-            problem or learner.
+        ConfigError: the file is missing or unreadable, belongs to another version,
+            problem or learner, or its learner's state could not be saved.
     """
-    result = _load(file, fingerprint)
+    meta, arrays = _load(file, fingerprint, "learned")
     # The learner's registry name is in plan.json, which resume checked; a plugin's
     # LearnResult.learner may differ from it (an alias), so it is not compared here.
-    if not hasattr(result, "path") or not hasattr(result, "T"):
-        raise ConfigError(f"{file} holds no learning result (learner '{learner}')")
-    if state_file is not None:
-        result = dataclasses.replace(result, state=_load(state_file, fingerprint))
-    return result
-
-
-def _dump(file: str, obj, fingerprint: str) -> None:
-    payload = {"schema": CHECKPOINT_SCHEMA, "topto_version": __version__, "fingerprint": fingerprint,
-               "object": obj}
-    # Level 1: a 35 MB Q table packs to ~3 MB in ~0.1 s; higher levels gain little.
-    atomic_write_bytes(file, zlib.compress(pickle.dumps(payload, protocol=5), 1))
-
-
-def _load(file: str, fingerprint: str):
     try:
-        with open(file, "rb") as fh:
-            payload = pickle.loads(zlib.decompress(fh.read()))
-        schema, version, obj = payload["schema"], payload["topto_version"], payload["object"]
+        fields = {f.name for f in dataclasses.fields(_learn_result())} - {"state"}
+        values = dict(meta["result"])
+        if not set(values) <= fields or not set(_RESULT_ARRAYS) <= set(arrays):
+            raise ValueError("unknown or missing fields")
+        path = arrays["path"]
+        if path.ndim != 1 or path.dtype.kind not in "iu" or (path.size and path.min() < 0):
+            raise ValueError("path is not velocity indices")
+        if not isinstance(values.get("T"), (int, float)) or isinstance(values.get("T"), bool):
+            raise ValueError("T is not a number")
+        result = _learn_result()(**values, **{k: arrays[k] for k in _RESULT_ARRAYS})
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"{file} holds no learning result of learner '{learner.name}' ({exc})") from None
+    if state_file is not None:
+        meta, arrays = _load(state_file, fingerprint, "state")
+    state = _decode(meta.get("state"), arrays, learner, state_file or file)
+    return dataclasses.replace(result, state=state)
+
+
+def _learn_result():
+    from topto.learners.base import LearnResult
+
+    return LearnResult
+
+
+def _encode(state, learner, arrays: dict) -> dict:
+    """The JSON entry of ``state``; its arrays go into ``arrays`` (a state that cannot be
+    encoded is recorded as such: the run goes on, its resume is refused)."""
+    if state is None:
+        return {"kind": "none"}
+    if learner is None:
+        raise TypeError("a learner state is kept only with the learner that encodes it")
+    try:
+        encoded = learner.encode_state(state)
+        from topto.learners.base import _state_name, _state_value
+
+        encoded = {_state_name(k): _state_value(k, v) for k, v in encoded.items()}
+        json.dumps({k: v for k, v in encoded.items() if not isinstance(v, np.ndarray)})
+    except (TypeError, ValueError) as exc:
+        return {"kind": "unencodable", "learner": learner.name, "why": " ".join(str(exc).split())[:300]}
+    scalars = {}
+    for name, value in encoded.items():
+        if isinstance(value, np.ndarray):
+            arrays[_STATE + name] = value
+        else:
+            scalars[name] = value
+    return {"kind": "encoded", "learner": learner.name, "scalars": scalars}
+
+
+def _decode(entry, arrays: dict, learner, file: str):
+    kind = entry.get("kind") if isinstance(entry, dict) else None
+    if kind == "none":
+        return None
+    if kind == "unencodable":
+        raise ConfigError(f"{file}: the state of learner '{learner.name}' could not be saved as plain arrays "
+                          f"({_one_line(entry.get('why'))}), so this run cannot be resumed; start a new run "
+                          f"with another --out")
+    if kind != "encoded" or not isinstance(entry.get("scalars"), dict):
+        raise ConfigError(f"{file} is not a topto checkpoint (no learner state entry)")
+    if entry.get("learner") != learner.name:
+        raise ConfigError(f"{file} holds a state of learner '{_one_line(entry.get('learner'))}', "
+                          f"not of '{learner.name}'; start a new run with another --out")
+    values = {k[len(_STATE):]: v for k, v in arrays.items() if k.startswith(_STATE)}
+    for name, value in entry["scalars"].items():
+        if name in values:
+            raise ConfigError(f"{file} is not a topto checkpoint (state value '{_one_line(name)}' given twice)")
+        values[name] = value
+    try:
+        return learner.decode_state(values)
+    except (TypeError, ValueError, KeyError, IndexError) as exc:
+        raise ConfigError(f"{file}: not a state of learner '{learner.name}' ({_one_line(exc)}); "
+                          f"the run directory was edited") from None
+
+
+def _one_line(text, limit: int = 200) -> str:
+    return " ".join(str(text).split())[:limit]
+
+
+def _dump(file: str, meta: dict, arrays: dict, fingerprint: str) -> None:
+    header = {"format": CHECKPOINT_FORMAT, "schema": CHECKPOINT_SCHEMA, "topto_version": __version__,
+              "fingerprint": fingerprint, **meta}
+    buf = io.BytesIO()
+    # Level 1: a 35 MB Q table packs to ~3 MB in ~0.1 s; higher levels gain little.
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+        for name, array in ((_META, np.array(json.dumps(header))), *arrays.items()):
+            with zf.open(name + ".npy", "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(array), allow_pickle=False)
+    atomic_write_bytes(file, buf.getvalue())
+
+
+def _load(file: str, fingerprint: str, kind: str) -> tuple[dict, dict]:
+    """The JSON header and the arrays of checkpoint ``file``, checked against this topto
+    and problem. Nothing in the file can run: object arrays are refused and the header is JSON."""
+    try:
+        if not zipfile.is_zipfile(file):
+            raise ValueError("not an .npz")
+        # No pickle, ever (allow_pickle=False): unpickling a file can run any code it names.
+        with np.load(file, allow_pickle=False) as z:
+            arrays = {name: z[name] for name in z.files}
+        meta = arrays.pop(_META)
+        if meta.dtype.kind != "U" or meta.ndim != 0:
+            raise ValueError("no JSON header")
+        meta = json.loads(str(meta))
+        if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError("not a topto checkpoint header")
+        schema, version = meta.get("schema"), meta.get("topto_version")
     except FileNotFoundError:
         raise ConfigError(f"{file} is missing: the run directory is incomplete") from None
-    except Exception as exc:   # noqa: BLE001 — any unpickling failure means a bad file
-        raise ConfigError(f"{file} is not a topto checkpoint ({type(exc).__name__})") from None
+    except Exception as exc:   # noqa: BLE001 — any failure to read means a bad file (nothing runs)
+        raise ConfigError(f"{file} is not a topto checkpoint ({type(exc).__name__}: {_one_line(exc, 120)})") from None
     if schema != CHECKPOINT_SCHEMA or version != __version__:
-        raise ConfigError(f"{file} was written by topto {version} (checkpoint schema {schema}); this is "
-                          f"topto {__version__} (schema {CHECKPOINT_SCHEMA}): resume it with that version, "
-                          f"or start a new run with another --out")
-    if payload.get("fingerprint") != fingerprint:
+        raise ConfigError(f"{file} was written by topto {_one_line(version, 40)} (checkpoint schema "
+                          f"{_one_line(schema, 20)}); this is topto {__version__} (schema {CHECKPOINT_SCHEMA}): "
+                          f"resume it with that version, or start a new run with another --out")
+    if meta.get("fingerprint") != fingerprint:
         raise ConfigError(f"{file} belongs to another problem: the robot, path, limits or grid changed "
                           f"since that run (a path or URDF file edited?); start a new run with another --out")
-    return obj
+    if meta.get("kind") != kind:
+        raise ConfigError(f"{file} is not a topto checkpoint of a {'learning result' if kind == 'learned' else 'state'}")
+    return meta, arrays
+
+
+def _written_by(out: str) -> str:
+    """``topto X`` from plan.json or summary.json (JSON only), or ``an older topto``."""
+    for name in ("plan.json", "summary.json"):
+        try:
+            with open(os.path.join(out, name), encoding="utf-8") as fh:
+                version = json.load(fh).get("topto_version")
+        except (OSError, ValueError, AttributeError):
+            continue
+        if isinstance(version, str) and version:
+            return f"topto {_one_line(version, 40)}"
+    return "an older topto"
+
+
+def _legacy_files(out: str) -> list[str]:
+    found = [n for n in LEGACY_FILES if os.path.exists(os.path.join(out, n))]
+    root = os.path.join(out, INTERACTIONS)
+    if os.path.isdir(root):
+        for folder in sorted(os.listdir(root)):
+            found += [os.path.join(INTERACTIONS, folder, n) for n in LEGACY_FILES
+                      if os.path.exists(os.path.join(root, folder, n))]
+    return found
+
+
+def refuse_legacy(out: str) -> None:
+    """ConfigError, in one line naming the version that wrote it, if ``out`` holds
+    checkpoints of topto 0.1.0 (``.ckpt``); they are never opened."""
+    found = _legacy_files(out)
+    if found:
+        more = f" and {len(found) - 1} more" if len(found) > 1 else ""
+        raise ConfigError(f"{out} was written by {_written_by(out)}, whose checkpoints ({found[0]}{more}) can run "
+                          f"any code when opened, so this topto {__version__} never opens them; resume it with that version if you trust it, or start a new run with another --out")
+
+
+def check_run_dir(out: str) -> None:
+    """ConfigError unless every checkpoint and run file of ``out`` is safe to read: no
+    ``.ckpt`` files of topto 0.1.0, and ``.npz`` files of plain arrays only (headers read, no data)."""
+    refuse_legacy(out)
+    files = [os.path.join(out, STEP1_FILE)]
+    root = os.path.join(out, INTERACTIONS)
+    if os.path.isdir(root):
+        for folder in sorted(os.listdir(root)):
+            files += [os.path.join(root, folder, n) for n in (LEARNED_FILE, STATE_FILE, RUN_FILE)]
+    for file in files:
+        if os.path.exists(file):
+            why = _unsafe_npz(file)
+            if why:
+                raise ConfigError(f"{file} is not a topto checkpoint: {why}; it is not opened (the run "
+                                  f"directory was edited, or not written by topto)")
+
+
+def _unsafe_npz(file: str) -> str | None:
+    """Why ``file`` is not an .npz of plain arrays (None if it is); reads the array headers only."""
+    fmt = np.lib.format
+    try:
+        with zipfile.ZipFile(file) as zf:
+            for name in zf.namelist():
+                with zf.open(name) as fh:
+                    version = fmt.read_magic(fh)
+                    if version == (1, 0):
+                        dtype = fmt.read_array_header_1_0(fh)[2]
+                    elif version == (2, 0):
+                        dtype = fmt.read_array_header_2_0(fh)[2]
+                    else:
+                        return f"member {name} has .npy format {version}"
+                if dtype.hasobject:
+                    return f"member {name} is an array of Python objects (which could run code)"
+    except Exception as exc:   # noqa: BLE001 — any failure to read means a bad file (nothing runs)
+        return f"{type(exc).__name__}: {_one_line(exc, 120)}"
+    return None
 
 
 def _folder(out: str, k: int) -> str:
@@ -143,8 +343,6 @@ class InteractionWriter:
 
 def write_run_arrays(file: str, measurement, violations, marked: np.ndarray) -> None:
     """The measurement, its violations and the new marks, exactly (``run.npz``)."""
-    import io
-
     buf = io.BytesIO()
     np.savez(buf, t=measurement.t, q=measurement.q, tau=measurement.tau,
              info=np.array(json.dumps(measurement.info, default=_jsonable)),
@@ -162,7 +360,9 @@ def _jsonable(o):
 
 
 def committed_folders(out: str) -> list[str]:
-    """The complete runs' folders, in order; refuses a gap (a folder removed by hand)."""
+    """The complete runs' folders, in order; refuses a gap (a folder removed by hand) and a
+    run directory of topto 0.1.0 (``.ckpt`` checkpoints, see :func:`refuse_legacy`)."""
+    refuse_legacy(out)
     root = os.path.join(out, INTERACTIONS)
     if not os.path.isdir(root):
         return []
