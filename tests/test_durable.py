@@ -21,7 +21,7 @@ import time
 import numpy as np
 import pytest
 
-from topto.runs.checkpoint import RUN_FILE, STATE_FILE, committed_folders
+from topto.runs.checkpoint import LEARNED_FILE, RUN_FILE, STATE_FILE, STEP1_FILE, committed_folders
 from topto.core.errors import ConfigError
 from topto.app.plan import PlanConfig, plan, resume_config
 
@@ -31,7 +31,7 @@ CONFIG = dict(path="cosine", plant="pinocchio", mismatch="friction", grid=(100, 
               max_interactions=60, learner="topto-sarsa", marking="paper")
 #: Wall-clock figures, different on every run by nature.
 TIMINGS = {"learn_s", "plant_s", "relearn_s"}
-FILES = ("record.json", RUN_FILE, "learned.ckpt", "trajectory.csv", "measurement.csv", "marked.csv")
+FILES = ("record.json", RUN_FILE, LEARNED_FILE, "trajectory.csv", "measurement.csv", "marked.csv")
 
 
 def _figures(records: list[dict]) -> list[dict]:
@@ -129,7 +129,11 @@ def test_a_run_directory_with_runs_is_not_started_over(tmp_path, reference):
 @pytest.mark.parametrize("damage, message", [
     (lambda out: os.unlink(os.path.join(out, "interactions", "001", RUN_FILE)), "cannot read the run"),
     (lambda out: shutil.rmtree(os.path.join(out, "interactions", "001")), "has run 002 but no run 001"),
-    (lambda out: open(os.path.join(out, "step1.ckpt"), "wb").write(b"junk"), "is not a topto checkpoint"),
+    (lambda out: open(os.path.join(out, STEP1_FILE), "wb").write(b"junk"), "is not a topto checkpoint"),
+    (lambda out: open(os.path.join(out, "interactions", "001", LEARNED_FILE), "wb").write(b"PK junk"),
+     "is not a topto checkpoint"),
+    (lambda out: open(os.path.join(out, "step1.ckpt"), "wb").write(b"junk"),
+     r"written by topto 0\.1\.0, whose checkpoints \(step1\.ckpt\) can run any code when opened"),
     (lambda out: open(os.path.join(out, "interactions", "002", RUN_FILE), "wb").write(b"PK junk"),
      "cannot read the run"),
 ])
