@@ -215,7 +215,9 @@ def check_learner(factory, *, tolerance: float = 0.05, seed: int = 3, max_episod
     action into a feasible state, its T is the path's time on the grid and within
     ``tolerance`` of dp's; the status is one of :data:`LEARNER_STATUSES`; the same
     seed gives the same path; ``params()`` is JSON-ready; continuing from the result's
-    ``state`` after a state of its path is marked gives a path that avoids it.
+    ``state`` after a state of its path is marked gives a path that avoids it, and
+    continuing from that state encoded and decoded (``Learner.encode_state``, when
+    it can encode it) gives the same path.
     """
     from topto.learners.dp import DPLearner
 
@@ -237,9 +239,19 @@ def check_learner(factory, *, tolerance: float = 0.05, seed: int = 3, max_episod
     column = int(problem.grid.shape[0] // 2)
     marked = np.zeros(problem.grid.shape, bool)
     marked[column, result.path[column]] = True
+    try:   # how a run directory keeps the state (Learner.encode_state): before relearning changes it
+        encoded = learner.encode_state(result.state)
+        encoded = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in encoded.items()}
+    except TypeError:
+        encoded = None      # allowed: such a run is recorded, but cannot be resumed
     relearnt = learner.learn(problem.with_marked(marked), state=result.state)
     _check_result(relearnt, problem.with_marked(marked))
     _require(relearnt.path[column] != result.path[column], "a relearnt path avoids the state marked on it")
+    if encoded is not None and result.state is not None:
+        resumed = learner.learn(problem.with_marked(marked), state=learner.decode_state(encoded))
+        _require(np.array_equal(resumed.path, relearnt.path) and resumed.T == relearnt.T,
+                 "relearning from the state decode_state(encode_state(state)) gives what relearning from "
+                 "the state itself gives")
 
 
 def _make_learner(factory, seed, max_episodes):
