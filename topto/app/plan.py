@@ -99,15 +99,15 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         digest = fingerprint(problem, robot, path.derivatives(problem.grid.s)[0], limits)
         if not resume or not os.path.isfile(os.path.join(out, PLAN_FILE)):
             write_json(os.path.join(out, PLAN_FILE), record)     # what --resume will run again
-        earlier = read_earlier(out, digest, config.learner, problem, path) if resume else Earlier()
+        earlier = read_earlier(out, digest, learner, problem, path) if resume else Earlier()
         summary = summary_header(config, robot, checked.path_name, checked.path_file, checked.profile, learner,
                                  checked.update, problem, warm_s, limits)
         if earlier.step1 is not None:
             say(f"step 1 read back from {STEP1_FILE}; {len(earlier.runs)} complete run(s) on the plant")
             summary["created"] = earlier.created or summary["created"]
             summary["resumed"] = earlier.resumed + [{"at": now(), "after_runs": len(earlier.runs)}]
-        recorder = Recorder(out, summary, robot, problem, path, constraints, digest, config.control_period,
-                            limits, on_interaction, say, step1_saved=earlier.step1 is not None)
+        recorder = Recorder(out, summary, robot, problem, path, constraints, learner, digest,
+                            config.control_period, limits, on_interaction, say, step1_saved=earlier.step1 is not None)
         say(f"opening plant {config.plant}")
         context = plant_context(config, robot, limits, checked.profile, out)
         with wrap(create(checked, "plant", context, **config.plant_options), context) as plant:
