@@ -115,7 +115,7 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
             summary["plant_model_files"] = [os.path.basename(f) for f in plant.save_model(out)]
             if earlier.runs:
                 plant.continue_after(len(earlier.runs))     # seeded noise streams go on where they were
-                recorder.restore(earlier.runs)
+                recorder.restore(earlier.step1, earlier.runs)
             method = Method(problem, learner, path, plant, checked.update, limits["torque"],
                             config.max_interactions, config.verify, config.torque_margin, config.torque_filter,
                             config.on_trip == "mark", progress, recorder)
