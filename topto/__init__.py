@@ -10,7 +10,7 @@ import importlib
 from topto.core.errors import ToptoError
 from topto.plugins.hookspecs import hookimpl
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 _LAZY = {
     "PhaseGrid": "topto.core.grid",
