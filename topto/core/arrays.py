@@ -15,7 +15,7 @@ def frozen_array(value, name: str, *, ndim: int | None = None, shape: tuple | No
     if ndim is not None and arr.ndim != ndim:
         raise ValueError(f"{name} must be {ndim}-D, got shape {arr.shape}")
     if shape is not None:
-        if arr.ndim != len(shape) or any(w is not None and w != a for w, a in zip(shape, arr.shape)):
+        if arr.ndim != len(shape) or any(w is not None and w != a for w, a in zip(shape, arr.shape, strict=True)):
             raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
     if finite and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains NaN or infinite values")

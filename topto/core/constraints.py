@@ -31,8 +31,8 @@ import numpy as np
 from topto.core.arrays import frozen_array
 from topto.core.errors import ConfigError
 from topto.core.grid import PhaseGrid
-from topto.core.ranges import action_ranges
 from topto.core.path import Path
+from topto.core.ranges import action_ranges
 
 __all__ = ["LinearRows", "ConstraintSet", "KinematicConstraints", "ActionTable",
            "SEGMENT_FRACTIONS", "validate_limits"]

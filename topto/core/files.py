@@ -11,7 +11,6 @@ import io
 import json
 import os
 import tempfile
-import time
 
 import numpy as np
 

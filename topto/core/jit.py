@@ -29,6 +29,6 @@ def _cache_dir() -> str:
 
 #: Where topto's compiled kernels are cached.
 CACHE_DIR = _cache_dir()
-numba.config.CACHE_DIR = CACHE_DIR
+numba.config.CACHE_DIR = CACHE_DIR  # type: ignore[attr-defined]  # set at run time, not in numba's stubs
 # Worker processes (spawned pools, Dask) inherit the environment: keep them on the same cache.
 os.environ.setdefault("NUMBA_CACHE_DIR", CACHE_DIR)

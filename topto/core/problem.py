@@ -83,10 +83,11 @@ def available_memory() -> int:
 
 
 def _human(nbytes: float) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
-        if nbytes < 1024 or unit == "PiB":
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if nbytes < 1024:
             return f"{nbytes:.1f} {unit}"
         nbytes /= 1024
+    return f"{nbytes:.1f} PiB"
 
 
 def check_grid_fits(n: int, m: int, extra_bytes: int = 0, what: str = "its state tables") -> None:

@@ -28,7 +28,7 @@ def kinematic_violation(sample, joint_names, position_lower, position_upper, vel
         velocity, acceleration: Joint velocity [rad/s] and acceleration [rad/s²] limits.
         tolerance: Relative slack on velocity and acceleration (0: none).
     """
-    checks = []
+    checks: list[tuple[str, np.ndarray, np.ndarray, str, np.ndarray | None]] = []
     lower, upper = np.asarray(position_lower, float), np.asarray(position_upper, float)
     below = np.where(np.isfinite(lower), lower - sample.q, -np.inf)
     above = np.where(np.isfinite(upper), sample.q - upper, -np.inf)

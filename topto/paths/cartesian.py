@@ -56,7 +56,7 @@ class CartesianPath(SplinePath):
         rotation = np.asarray(rotation, dtype=float)
         q = np.empty((s.size, robot.dof))
         guess = robot.ik_seed(xyz[0])
-        for k, (sk, p) in enumerate(zip(s, xyz)):
+        for k, (sk, p) in enumerate(zip(s, xyz, strict=True)):
             try:
                 q[k] = robot.ik(p, rotation, guess, max_iter=500 if k == 0 else 100)
             except IKFailure:
@@ -85,7 +85,7 @@ class CartesianPath(SplinePath):
         s = np.atleast_1d(np.asarray(s, dtype=float))
         target = np.asarray(self.points(s), dtype=float)
         qs = self.q(s)
-        return np.array([np.linalg.norm(self.robot.fk(qk)[0] - tk) for qk, tk in zip(qs, target)])
+        return np.array([np.linalg.norm(self.robot.fk(qk)[0] - tk) for qk, tk in zip(qs, target, strict=True)])
 
     def describe(self) -> dict:
         d = super().describe()

@@ -117,9 +117,9 @@ def joint_path(robot, file: str | None = None, degree: int = 5) -> SplinePath:
         if missing or len(names) != len(set(names)):
             raise PathError(f"{label}: columns {names} do not name the robot's joints "
                             f"{list(robot.joint_names)} (missing: {', '.join(missing) or 'none'})")
-        q = q[:, [names.index(n) for n in robot.joint_names]] if len(names) == robot.dof else None
-        if q is None:
+        if len(names) != robot.dof:
             raise PathError(f"{label}: {len(names)} joint columns, robot {robot.name} has {robot.dof} joints")
+        q = q[:, [names.index(n) for n in robot.joint_names]]
     if q.shape[1] != robot.dof:
         raise PathError(f"{label}: waypoints have {q.shape[1]} joints, robot {robot.name} has {robot.dof}")
     bad = (q < robot.position_lower - 1e-9) | (q > robot.position_upper + 1e-9)

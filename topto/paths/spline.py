@@ -24,6 +24,9 @@ class SplinePath(Path):
         degree: Spline degree (≤ K − 1).
     """
 
+    #: The waypoint file the path was read from (absolute), or None.
+    source: str | None = None
+
     def __init__(self, s, q, joint_names, name: str = "spline", degree: int = 5):
         s = np.asarray(s, dtype=float)
         q = np.asarray(q, dtype=float)

@@ -8,10 +8,16 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path as FsPath
+from typing import TYPE_CHECKING
 
 from topto.core.errors import RobotError, UnknownNameError
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import ArrayLike
 
 __all__ = ["RobotSpec", "bundled_urdf", "pybullet_data_urdf", "resolve_package_uris",
            "BUILTIN_ROBOTS", "builtin_robot", "PAPER_ACCELERATION", "PAPER_TORQUE", "TOPTO6_ARMATURE"]
@@ -50,13 +56,13 @@ class RobotSpec:
     """
 
     name: str
-    urdf: object
+    urdf: str | Callable[[], str]
     tool_frame: str
     locked_joints: tuple[str, ...] = ()
     acceleration: tuple[float, ...] | None = None
     torque: tuple[float, ...] | None = None
     armature: tuple[float, ...] | None = None
-    ik_seed: object = None
+    ik_seed: Callable[[np.ndarray], ArrayLike] | None = None
     summary: str = ""
 
     def urdf_path(self) -> str:
