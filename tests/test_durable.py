@@ -12,6 +12,7 @@ import json
 import multiprocessing
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -21,6 +22,7 @@ import time
 import numpy as np
 import pytest
 
+from topto import __version__
 from topto.runs.checkpoint import RUN_FILE, STATE_FILE, committed_folders
 from topto.core.errors import ConfigError
 from topto.app.plan import PlanConfig, plan, resume_config
@@ -149,7 +151,7 @@ def test_a_checkpoint_of_another_version_or_problem_is_refused(tmp_path, referen
     shutil.copytree(reference.run_dir, out)
     monkeypatch.setattr(checkpoint, "__version__", "0.0.1")
     before = open(os.path.join(out, "plan.json"), "rb").read()
-    with pytest.raises(ConfigError, match=r"written by topto 0\.1\.0 .*this is topto 0\.0\.1"):
+    with pytest.raises(ConfigError, match=rf"written by topto {re.escape(__version__)} .*this is topto 0\.0\.1"):
         plan(resume_config(out), resume=True)
     assert open(os.path.join(out, "plan.json"), "rb").read() == before     # left for that version
     monkeypatch.undo()
