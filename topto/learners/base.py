@@ -18,7 +18,7 @@ __all__ = ["Learner", "LearnResult", "Progress", "StateValue", "expect_array", "
 #: ``progress(done, total)``: episodes run so far and the episode cap.
 Progress = Callable[[int, int], None]
 #: One value of an encoded learner state: an array (any dtype but object) or a JSON scalar.
-StateValue = Union[np.ndarray, bool, int, float, str]
+StateValue = Union[np.ndarray, bool, int, float, str, list]
 _STATE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")
 
 

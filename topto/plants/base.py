@@ -12,6 +12,7 @@ from topto.core.measurement import Measurement
 from topto.plants.mismatch import Perturbation, load_profile, perturbed_model
 from topto.core.trajectory import Trajectory
 from topto.plants.context import PlantContext
+from topto.robots.robot import Robot
 
 __all__ = ["Plant", "SimulatedPlant", "realise_mismatch", "check_period_and_seed"]
 
@@ -47,7 +48,9 @@ class Plant(abc.ABC):
         if cls.takes_mismatch:
             options = {"mismatch": context.mismatch, "torque_limit": context.torque_limit,
                        "velocity_limit": context.velocity_limit, **options}
-        return cls(context.robot, control_period=context.control_period, seed=context.seed, **options)
+        # The subclass defines the constructor this calls (the ABC has none of its own).
+        return cls(context.robot, control_period=context.control_period, seed=context.seed,  # type: ignore[call-arg]
+                   **options)
 
     @abc.abstractmethod
     def execute(self, trajectory: Trajectory) -> Measurement:
@@ -99,6 +102,9 @@ class SimulatedPlant(Plant):
     takes_mismatch = True
     seed: int = 0
     dof: int = 0
+    #: Set by each subclass: the robot it simulates and the mismatch realised for it.
+    robot: Robot
+    perturbation: Perturbation
     _executions: int = 0
     _closed: bool = False
 
