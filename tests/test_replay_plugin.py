@@ -165,7 +165,7 @@ def test_replay_options_are_checked(robot):
         ReplayPlant(robot, exchange_dir="relative/folder")
     plant = ReplayPlant(robot, run_dir="/tmp/run", exchange_dir="shared")
     assert plant.folder == "/tmp/run/shared"
-    with pytest.raises(ToptoError, match="max_gap_s must be a number > 0"):
+    with pytest.raises(ToptoError, match=r"max_gap_s must be a number in \(0, 1e\+07\) s"):
         ReplayPlant(robot, exchange_dir="/tmp/x", max_gap_s=0)
 
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from topto.core.checks import check_number
 from topto.core.errors import ConfigError, LearningError
 from topto.core.problem import PhaseProblem
 from topto.learners import _kernels as K
@@ -67,19 +68,11 @@ def _widths(problem: PhaseProblem) -> np.ndarray:
 
 def _real(learner, name, value, lo, hi, low_open=False, high_open=False) -> float:
     """A float parameter in [lo, hi] (open ends as asked), or a one-line ConfigError."""
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value == value
-    if ok:
-        ok = (lo < value if low_open else lo <= value) and (value < hi if high_open else value <= hi)
-    if not ok:
-        interval = f"{'(' if low_open else '['}{lo:g}, {hi:g}{')' if high_open else ']'}"
-        raise ConfigError(f"{learner} {name} must be a number in {interval}, got {value!r}")
-    return float(value)
+    return check_number(value, name, lo, hi, lo_open=low_open, hi_open=high_open, where=f"{learner} ")
 
 
 def _integer(learner, name, value, lo, hi) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ConfigError(f"{learner} {name} must be an integer in [{lo}, {hi}], got {value!r}")
-    return int(value)
+    return check_number(value, name, lo, hi, integer=True, where=f"{learner} ")
 
 
 class SarsaLearner(Learner):

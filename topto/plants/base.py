@@ -6,6 +6,7 @@ import abc
 
 import numpy as np
 
+from topto.core.checks import check_number
 from topto.core.errors import ConfigError
 from topto.core.measurement import Measurement
 from topto.plants.mismatch import Perturbation, load_profile, perturbed_model
@@ -118,10 +119,6 @@ def realise_mismatch(mismatch, robot, torque_limit=None, velocity_limit=None) ->
 
 def check_period_and_seed(plant: str, control_period, seed) -> tuple[float, int]:
     """Validated control period [s] and seed, or a one-line ConfigError naming the plant."""
-    number = isinstance(control_period, (int, float)) and not isinstance(control_period, bool)
-    if not number or not np.isfinite(control_period) or not 0 < control_period <= 1.0:
-        raise ConfigError(f"{plant} plant: control_period must be a number in (0, 1] s, "
-                          f"got {control_period!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ConfigError(f"{plant} plant: seed must be an integer ≥ 0, got {seed!r}")
-    return float(control_period), int(seed)
+    where = f"{plant} plant: "
+    return (check_number(control_period, "control_period", 0, 1.0, lo_open=True, unit="s", where=where),
+            check_number(seed, "seed", 0, integer=True, where=where))

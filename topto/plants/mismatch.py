@@ -20,12 +20,12 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 import os
 from dataclasses import dataclass
 
 import numpy as np
 
+from topto.core.checks import check_number, is_number
 from topto.core.errors import ConfigError, UnknownNameError, read_text
 
 __all__ = ["MismatchProfile", "Perturbation", "PROFILES", "load_profile", "PAYLOAD_RADIUS", "perturbed_model"]
@@ -34,9 +34,7 @@ __all__ = ["MismatchProfile", "Perturbation", "PROFILES", "load_profile", "PAYLO
 PAYLOAD_RADIUS = 0.03
 
 
-def _is_number(value) -> bool:
-    return (isinstance(value, (int, float)) and not isinstance(value, bool)
-            and math.isfinite(value))
+_is_number = is_number      # finite, never a bool
 
 
 @dataclass(frozen=True)
@@ -104,8 +102,7 @@ class MismatchProfile:
                 raise ConfigError(f"{where}: {key} must be a list of {sign}, one per joint, "
                                   f"got {values!r}")
             object.__setattr__(self, key, tuple(float(v) for v in values))
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError(f"{where}: seed must be an integer ≥ 0, got {self.seed!r}")
+        check_number(self.seed, "seed", 0, integer=True, where=f"{where}: ")
 
     @property
     def is_none(self) -> bool:

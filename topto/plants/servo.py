@@ -24,6 +24,7 @@ import abc
 
 import numpy as np
 
+from topto.core.checks import check_number
 from topto.core.errors import ConfigError, DriveFault, PlantError
 from topto.core.measurement import Measurement
 from topto.robots.robot import inverse_dynamics
@@ -73,22 +74,19 @@ class ServoPlant(SimulatedPlant):
         if tracking not in TRACKING_MODES:
             raise ConfigError(f"{self.name} plant: tracking must be one of {', '.join(TRACKING_MODES)}, "
                               f"got {tracking!r}")
-        if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 1000:
-            raise ConfigError(f"{self.name} plant: substeps must be an integer in [1, 1000], got {substeps!r}")
+        where = f"{self.name} plant: "
+        check_number(substeps, "substeps", 1, 1000, integer=True, where=where)
         for key, value, top in (("bandwidth_hz", bandwidth_hz, 0.2 / self.control_period),
                                 ("damping_ratio", damping_ratio, 10.0), ("settle_s", settle_s, 10.0)):
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
-            if not ok or value < 0 or value > top or (key != "settle_s" and value == 0):
-                raise ConfigError(f"{self.name} plant: {key} must be a number in (0, {top:g}], got {value!r}")
+            check_number(value, key, 0, top, lo_open=key != "settle_s", where=where)
         self.robot = robot
         self.tracking, self.substeps = tracking, substeps
         self.bandwidth_hz, self.damping_ratio = float(bandwidth_hz), float(damping_ratio)
         self.settle_s = float(settle_s)
         self.perturbation = realise_mismatch(mismatch, robot, torque_limit, velocity_limit)
-        ok = isinstance(torque_ceiling, (int, float)) and not isinstance(torque_ceiling, bool)
-        if torque_ceiling is not None and (not ok or not 1.0 <= torque_ceiling <= 100.0):
-            raise ConfigError(f"{self.name} plant: torque_ceiling must be a number in [1, 100] (× the torque "
-                              f"limit) or null, got {torque_ceiling!r}")
+        if torque_ceiling is not None:
+            check_number(torque_ceiling, "torque_ceiling", 1.0, 100.0, unit="(× the torque limit) or null",
+                         where=where)
         if on_trip not in ("stop", "mark"):
             raise ConfigError(f"{self.name} plant: on_trip must be stop or mark, got {on_trip!r}")
         limit = robot.effort if torque_limit is None else np.asarray(torque_limit, dtype=float)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from topto.core.arrays import frozen_array
+from topto.core.checks import check_number
 from topto.core.measurement import Measurement
 from topto.core.problem import PhaseProblem
 from topto.core.trajectory import Trajectory
@@ -181,11 +182,7 @@ class ScaledMarking(MarkingStrategy):
     name = "scaled"
 
     def __init__(self, power: float = 0.5):
-        if isinstance(power, bool) or not isinstance(power, (int, float)) or not 0.0 <= power <= 2.0:
-            from topto.core.errors import ConfigError
-
-            raise ConfigError(f"marking scaled: power must be a number in [0, 2], got {power!r}")
-        self.power = float(power)
+        self.power = check_number(power, "power", 0.0, 2.0, where="marking scaled: ")
 
     def params(self) -> dict:
         return {"power": self.power}

@@ -49,12 +49,12 @@ next action actually taken (SARSA). Choices, where topto's learners have convent
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from topto.core.checks import check_number
 from topto.core.errors import ConfigError, LearningError
 from topto.learners.base import Learner, LearnResult, reachable_column
 
@@ -130,19 +130,11 @@ class QState:
 
 def _real(name, value, lo, hi, low_open=False, high_open=False) -> float:
     """A float parameter in [lo, hi] (open ends as asked), or a one-line ConfigError."""
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok:
-        ok = (lo < value if low_open else lo <= value) and (value < hi if high_open else value <= hi)
-    if not ok:
-        interval = f"{'(' if low_open else '['}{lo:g}, {hi:g}{')' if high_open else ']'}"
-        raise ConfigError(f"q-learning {name} must be a number in {interval}, got {value!r}")
-    return float(value)
+    return check_number(value, name, lo, hi, lo_open=low_open, hi_open=high_open, where="q-learning ")
 
 
 def _integer(name, value, lo, hi) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
-        raise ConfigError(f"q-learning {name} must be an integer in [{lo}, {hi}], got {value!r}")
-    return int(value)
+    return check_number(value, name, lo, hi, integer=True, where="q-learning ")
 
 
 class QLearner(Learner):

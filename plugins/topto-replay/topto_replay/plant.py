@@ -39,6 +39,7 @@ import time
 
 import numpy as np
 
+from topto.core.checks import check_number
 from topto.core.errors import ConfigError, MeasurementPending, PlantError
 from topto.core.measurement import Measurement
 from topto.plants.base import Plant, check_period_and_seed
@@ -89,9 +90,8 @@ class ReplayPlant(Plant):
         folder = exchange_folder(run_dir, exchange_dir)
         for key, value in (("wait_s", wait_s), ("poll_s", poll_s), ("max_position_error", max_position_error),
                            ("max_gap_s", 5 * self.control_period if max_gap_s is None else max_gap_s)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1e7 \
-                    or (key != "wait_s" and value == 0):
-                raise ConfigError(f"replay plant: {key} must be a number > 0 [s or rad], got {value!r}")
+            check_number(value, key, 0, 1e7, lo_open=key != "wait_s", hi_open=True,
+                         unit="rad" if key == "max_position_error" else "s", where="replay plant: ")
         self.robot = robot
         self.folder = os.path.abspath(folder)
         self.wait_s, self.poll_s = float(wait_s), float(poll_s)

@@ -40,6 +40,7 @@ import uuid
 
 import numpy as np
 
+from topto.core.checks import check_number, is_number
 from topto.plants.can import cia402 as C
 from topto.core.errors import ConfigError, DriveFault, PlantError
 from topto.core.measurement import Measurement
@@ -48,6 +49,8 @@ from topto.plants.base import Plant, check_period_and_seed
 
 __all__ = ["CanServoPlant"]
 
+#: What this plant's one-line messages start with.
+_WHERE = "can-servo plant: "
 #: Setpoints sent ahead of the SYNC they are for (the drives' interpolation delay).
 LEAD = 2
 #: Speed of the move to the path's start, as a fraction of the velocity limits.
@@ -105,9 +108,7 @@ class CanServoPlant(Plant):
         self.velocity_limit = np.asarray(robot.velocity if velocity_limit is None else velocity_limit, dtype=float)
         self.node_ids = parse_node_ids(node_ids, dof)
         self.gear_ratio = _per_joint(gear_ratio, dof, "gear_ratio")
-        if isinstance(counts_per_rev, bool) or not isinstance(counts_per_rev, int) or counts_per_rev < 1:
-            raise ConfigError(f"can-servo plant: counts_per_rev must be an integer ≥ 1, got {counts_per_rev!r}")
-        self.counts_per_rev = counts_per_rev
+        self.counts_per_rev = check_number(counts_per_rev, "counts_per_rev", 1, integer=True, where=_WHERE)
         if simulate is not None and interface != "virtual":
             raise ConfigError(f"can-servo plant: simulate runs drives on the virtual bus only, not on "
                               f"{interface} (start topto servo-sim for simulated drives elsewhere)")
@@ -124,13 +125,10 @@ class CanServoPlant(Plant):
         for key, value, low, high in (("max_bus_load", max_bus_load, 0.01, 1.0), ("trip", trip, 1.0, 100.0),
                                       ("settle_s", settle_s, 0.0, 10.0), ("tpdo_timeout_s", tpdo_timeout_s, 1e-4, 10.0),
                                       ("enable_timeout_s", enable_timeout_s, 1e-3, 60.0)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
-                raise ConfigError(f"can-servo plant: {key} must be a number in [{low:g}, {high:g}], got {value!r}")
+            check_number(value, key, low, high, where=_WHERE)
         if on_trip not in ("stop", "mark"):
             raise ConfigError(f"can-servo plant: on_trip must be stop or mark, got {on_trip!r}")
-        if isinstance(bitrate, bool) or not isinstance(bitrate, int) or not 10_000 <= bitrate <= 1_000_000:
-            raise ConfigError(f"can-servo plant: bitrate must be an integer in [10000, 1000000] bit/s "
-                              f"(classical CAN), got {bitrate!r}")
+        check_number(bitrate, "bitrate", 10_000, 1_000_000, integer=True, unit="bit/s (classical CAN)", where=_WHERE)
         self.bitrate, self.max_bus_load, self.trip, self.on_trip = bitrate, float(max_bus_load), float(trip), on_trip
         self.settle_s, self.tpdo_timeout_s, self.enable_timeout_s = (float(settle_s), float(tpdo_timeout_s),
                                                                       float(enable_timeout_s))
@@ -154,8 +152,7 @@ class CanServoPlant(Plant):
             # python-can's socketcand client opens IPv4 sockets only.
             if host not in ("127.0.0.1", "localhost"):
                 raise ConfigError(f"can-servo plant: socketcand host must be loopback (127.0.0.1) here, got {host!r}")
-            if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
-                raise ConfigError(f"can-servo plant: port must be an integer in [1, 65535], got {port!r}")
+            check_number(port, "port", 1, 65535, integer=True, where=_WHERE)
             kwargs.update(host="127.0.0.1", port=port, tcp_tune=True)
         elif interface not in ("virtual", "socketcan"):     # socketcan's bitrate is set with ip link
             kwargs["bitrate"] = bitrate
@@ -177,8 +174,7 @@ class CanServoPlant(Plant):
         fits = C.fitting_cycle(dof, self.bitrate, base, self.max_bus_load)
         if cycle_s is None:
             return fits
-        if isinstance(cycle_s, bool) or not isinstance(cycle_s, (int, float)) or not 1e-4 <= cycle_s <= 0.1:
-            raise ConfigError(f"can-servo plant: cycle_s must be a number in [0.0001, 0.1] s, got {cycle_s!r}")
+        check_number(cycle_s, "cycle_s", 1e-4, 0.1, unit="s", where=_WHERE)
         if abs(cycle_s / base - round(cycle_s / base)) > 1e-6:
             raise ConfigError(f"can-servo plant: cycle_s must be a multiple of the control period "
                               f"{base:g} s, got {cycle_s!r}")
@@ -551,7 +547,7 @@ def parse_node_ids(node_ids, dof: int) -> list[int]:
             raise ConfigError(f"can-servo plant: node_ids must be integers, got {node_ids!r}") from None
     ids = list(node_ids) if isinstance(node_ids, (list, tuple)) else None
     if ids is None or len(ids) != dof or len(set(ids)) != dof or \
-            not all(isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= 127 for n in ids):
+            not all(is_number(n, integer=True) and 1 <= n <= 127 for n in ids):
         raise ConfigError(f"can-servo plant: node_ids needs {dof} distinct integers in 1…127, got {node_ids!r}")
     return ids
 
