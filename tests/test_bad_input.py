@@ -112,7 +112,7 @@ CASES = [
     (["--config", "FILE:float-grid.toml"], ["not of the form NxM"]),
     (["--config", "FILE:short-limit.toml"], ["torque limits have 2 values"]),
     (["--config", "FILE:nan-limit.toml"], ["velocity limit of joint 1 is nan"]),
-    (["--config", "FILE:nan-period.toml"], ["control period must be between"]),
+    (["--config", "FILE:nan-period.toml"], ["control period must be a number in [1e-05, 0.1] s, got nan"]),
     # Mismatch profiles, through the (simulated) Pinocchio plant.
     (["--mismatch", "FILE:nan.toml"], ["payload must be a number in [0, 1000], got nan"]),
     (["--mismatch", "FILE:inf.toml"], ["mass_error must be a number in [0, 0.9], got inf"]),

@@ -149,7 +149,7 @@ def test_bad_limits_and_grids(tmp_path):
     (["--max-interactions", "0"], "max interactions must be an integer in [1, 100000]"),
     (["--plant-opt", "control_period=0.002"], "use --control-period"),
     (["--seed", "-1"], "seed must be an integer"),
-    (["--control-period", "inf"], "control period must be between"),
+    (["--control-period", "inf"], "control period must be a number in [1e-05, 0.1] s, got inf"),
     (["--grid", "3x2"], "no action leaves the start state"),
 ])
 def test_bad_options_are_answered_in_one_line(args, fragment, tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import inspect
 import json
 import os
 import signal
@@ -13,6 +14,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from topto.app import options
+from topto.app.options import OPTIONS, PlanConfig, parse_floats, parse_options  # noqa: F401 (servo-sim, plugins)
 from topto.core.errors import ConfigError, Interrupted, MeasurementPending, ToptoError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -51,99 +54,65 @@ def reports_errors(fn):
     return wrapper
 
 
-def parse_floats(text: Optional[str], what: str) -> Optional[list[float]]:
-    """``"50,42,70"`` → ``[50.0, 42.0, 70.0]`` (None stays None)."""
-    if text is None:
-        return None
-    try:
-        return [float(v) for v in text.replace(";", ",").split(",")]
-    except ValueError:
-        raise ConfigError(f"{what} must be comma-separated numbers, got '{text}'") from None
+#: ``topto plan``'s options that are not part of the configuration: parameter → (default, flags, help, metavar).
+PLAN_COMMAND_OPTIONS = {
+    "config_file": (None, ("--config",), "TOML file of these options (the command line wins).", "FILE"),
+    "as_json": (False, ("--json",), "Print the summary as JSON on stdout.", None),
+    "figures": (True, ("--figures/--no-figures",), "Draw the run's figures (PNG) into its directory.", None),
+    "resume": (None, ("--resume",), "Run directory of an earlier plan to continue, with its own configuration "
+                                    "(e.g. once a replay plant's measurement is there).", "DIR"),
+}
+_CLI_TYPES = {"integer": Optional[int], "number": Optional[float], "table": List[str]}
 
 
-def parse_options(items: List[str], what: str) -> dict:
-    """``["alpha=0.5", "name=x"]`` → ``{"alpha": 0.5, "name": "x"}`` (values as JSON when they parse)."""
-    opts = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"{what} option '{item}' is not KEY=VALUE")
-        try:
-            opts[key.strip().replace("-", "_")] = json.loads(value)
-        except json.JSONDecodeError:
-            opts[key.strip().replace("-", "_")] = value
-    return opts
+def plan_parameters() -> list[inspect.Parameter]:
+    """The parameters of ``topto plan``: one per :class:`PlanConfig` field, from its
+    :class:`~topto.app.options.Option`, then the command's own."""
+    params = []
+    for name, spec in OPTIONS.items():
+        flags = (options.flag(name), *("--" + a.replace("_", "-") for a in spec.aliases))
+        kind = options.KINDS[spec.kind]
+        table = spec.kind == "table"
+        # None (or no item) means "not given": the --config file or the default then applies.
+        typer_option = typer.Option([] if table else None, *flags, help=options.help_text(name),
+                                    metavar=spec.metavar or kind.metavar, show_default=False)
+        params.append(inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=typer_option,
+                                        annotation=_CLI_TYPES.get(spec.kind, Optional[str])))
+    for name, (default, flags, text, metavar) in PLAN_COMMAND_OPTIONS.items():
+        annotation = bool if isinstance(default, bool) else Optional[str]
+        params.append(inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=annotation,
+                                        default=typer.Option(default, *flags, help=text, metavar=metavar,
+                                                             show_default=False)))
+    return params
 
 
-@app.command()
 @reports_errors
-def plan(
-    robot: Optional[str] = typer.Option(None, help="Robot name (topto6, iiwa, panda, …) or URDF file.  [default: topto6]"),
-    path: Optional[str] = typer.Option(None, help="Path name (line, cosine, …) or a joint waypoint file (.csv/.json).  [default: line]"),
-    plant: Optional[str] = typer.Option(None, help="Plant that executes the trajectory (pinocchio, mujoco, …).  [default: pinocchio]"),
-    mismatch: Optional[str] = typer.Option(None, help="Mismatch profile of a simulated plant (none, default, friction, payload) or a TOML file.  [default: default]"),
-    learner: Optional[str] = typer.Option(None, help="Learner (topto-sarsa-plus, topto-sarsa, sarsa, dp, …).  [default: topto-sarsa-plus]"),
-    marking: Optional[str] = typer.Option(None, help="Marking strategy of step 2 (transition, paper, column, scaled).  [default: transition]"),
-    max_interactions: Optional[int] = typer.Option(None, help="Most runs on the plant, the step-1 run included (1: step 1 only).  [default: 300]"),
-    grid: Optional[str] = typer.Option(None, help="Phase grid NxM (default: the paper's for the path, else 350x500)."),
-    seed: Optional[int] = typer.Option(None, help="Seed of every random stream.  [default: 0]"),
-    episodes: Optional[int] = typer.Option(None, help="Episode cap of the learner, per learning call.  [default: 200000]"),
-    vel_limit: Optional[str] = typer.Option(None, help="Joint velocity limits [rad/s], comma-separated (default: URDF)."),
-    acc_limit: Optional[str] = typer.Option(None, help="Joint acceleration limits [rad/s²] (default: the paper's)."),
-    torque_limit: Optional[str] = typer.Option(None, help="Torque limits [N·m], comma-separated (default: the paper's / URDF)."),
-    control_period: Optional[float] = typer.Option(None, help="Control period [s].  [default: 0.001]"),
-    learner_opt: List[str] = typer.Option([], "--learner-opt", help="Learner parameter KEY=VALUE (e.g. alpha=0.8)."),
-    plant_opt: List[str] = typer.Option([], "--plant-opt", help="Plant option KEY=VALUE (e.g. tracking=ideal)."),
-    config_file: Optional[str] = typer.Option(None, "--config", help="TOML file of these options (the command line wins)."),
-    out_dir: Optional[str] = typer.Option(None, "--out", help="Run directory (default: runs/plan-<time>)."),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON on stdout."),
-    figures: bool = typer.Option(True, "--figures/--no-figures", help="Draw the run's figures (PNG) into its directory."),
-    verify: Optional[int] = typer.Option(None, "--verify", help="Run a clean trajectory K more times; the loop ends only when all are clean.  [default: 0]"),
-    torque_margin: Optional[float] = typer.Option(None, "--torque-margin", help="A sample is over when it passes (1 − margin) × the limit.  [default: 0]"),
-    torque_filter: Optional[int] = typer.Option(None, "--torque-filter", help="Odd window of a running median of |τ| before comparing with the limit.  [default: 1: none]"),
-    baseline: Optional[str] = typer.Option(None, "--baseline", help="Model-based planners to compare, run on the plant after the loop: ni, toppra, dp-torque, oracle (comma-separated)."),
-    resume: Optional[str] = typer.Option(None, "--resume", help="Run directory of an earlier plan to continue, with its own configuration (e.g. once a replay plant's measurement is there)."),
-):
+def plan(**given):
     """Learn the kinematic time-optimal trajectory (step 1), then run it on the plant,
     mark the states where measured torques exceed the limits and relearn until a run
     has no violation (step 2)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from topto.app.config import load_config
-    from topto.app.plan import PlanConfig, resume_config
+    from topto.app.plan import resume_config
     from topto.app.plan import plan as run_plan
-    from topto.core.problem import parse_grid
 
+    config_file, as_json, figures, resume = (given.pop(k) for k in PLAN_COMMAND_OPTIONS)
     if config_file is not None and not config_file.strip():
         raise ConfigError("--config needs a file name")
-    given = {
-        "robot": robot, "path": path, "plant": plant, "learner": learner,
-        "grid": parse_grid(grid) if grid else None, "seed": seed, "episodes": episodes,
-        "velocity": parse_floats(vel_limit, "--vel-limit"),
-        "acceleration": parse_floats(acc_limit, "--acc-limit"),
-        "torque": parse_floats(torque_limit, "--torque-limit"),
-        "control_period": control_period, "out": out_dir, "mismatch": mismatch,
-        "max_interactions": max_interactions, "marking": marking,
-        "baselines": [b.strip() for b in baseline.split(",") if b.strip()] if baseline else None,
-        "verify": verify, "torque_margin": torque_margin, "torque_filter": torque_filter,
-    }
+    given = {k: v for k, v in given.items() if v is not None and v != []}
     if resume is not None:
-        option = {"velocity": "vel-limit", "acceleration": "acc-limit", "torque": "torque-limit"}
-        extra = sorted(option.get(k, k.replace("_", "-")) for k, v in given.items() if v is not None)
-        extra += [name for name, v in (("learner-opt", learner_opt), ("plant-opt", plant_opt),
-                                       ("config", config_file)) if v]
+        extra = sorted(options.flag(k) for k in given) + (["--config"] if config_file else [])
         if extra:
-            raise ConfigError(f"--resume continues a run with its own configuration: drop --{', --'.join(extra)}")
+            raise ConfigError(f"--resume continues a run with its own configuration: drop {', '.join(extra)}")
         config = resume_config(resume)
     else:
         fields = load_config(config_file) if config_file else {}
-        fields.update({k: v for k, v in given.items() if v is not None})
-        for key, items, what in (("learner_options", learner_opt, "--learner-opt"),
-                                 ("plant_options", plant_opt, "--plant-opt")):
-            fields[key] = {**fields.get(key, {}), **parse_options(items, what)}
+        for name, value in given.items():
+            value = options.from_cli(name, value)
+            # Tables add to the file's; everything else replaces it.
+            fields[name] = {**fields.get(name, {}), **value} if OPTIONS[name].kind == "table" else value
         config = PlanConfig(**fields)
-    if config.episodes is not None and config.episodes < 1:
-        raise ConfigError(f"--episodes must be ≥ 1, got {config.episodes}")
     log = err if as_json else out       # --json keeps stdout for the JSON alone
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), console=err, transient=True,
@@ -170,6 +139,11 @@ def plan(
         out.print(json.dumps(result.summary, indent=2), markup=False)
     else:
         print_summary(result.summary, result.run_dir)
+
+
+# Typer reads the options from the signature: built from the schema, one place for each option.
+plan.__signature__ = inspect.Signature(plan_parameters())
+app.command()(plan)
 
 
 def interaction_line(record: dict, cap: int) -> str:

@@ -1,7 +1,8 @@
 """``topto plan --config FILE.toml``: a plan's options kept in a file.
 
-Keys are the long option names of ``topto plan`` (``-`` or ``_``), with limits
-and plugin options as tables::
+Keys are the options of :class:`~topto.app.options.PlanConfig` (``topto plan``'s long
+option names, ``-`` or ``_``), with limits and plugin options as tables; the keys and
+their kinds are derived from :mod:`topto.app.options`::
 
     robot = "topto6"
     path = "cosine"             # or a waypoint file: "cell/pick.csv"
@@ -13,6 +14,7 @@ and plugin options as tables::
     plant = "mujoco"
     mismatch = "default"        # or a profile file: "cell/arm-mismatch.toml"
     max_interactions = 300
+    update = "transition"       # old name: marking
 
     [limits]                    # per joint, SI units
     acceleration = [50, 42, 70, 80, 80, 80]
@@ -24,6 +26,9 @@ and plugin options as tables::
     [plant_options]
     tracking = "ideal"
 
+    [update_options]
+    power = 0.5
+
 Options given on the command line override the file.
 """
 
@@ -31,19 +36,19 @@ from __future__ import annotations
 
 import tomllib
 
+from topto.app.options import OPTIONS, accepts, canonical_fields, value_kinds
 from topto.core.errors import ConfigError, read_text
 
-__all__ = ["load_config", "check_plan_fields", "CONFIG_KEYS"]
+__all__ = ["load_config", "check_plan_fields", "CONFIG_KEYS", "TABLES", "PLAN_FIELDS"]
 
-#: Scalar keys and their expected types.
-CONFIG_KEYS = {
-    "robot": str, "path": str, "plant": str, "learner": str,
-    "constraints": str, "grid": (str, list), "seed": int, "episodes": int,
-    "control_period": (int, float), "out": str, "mismatch": str, "max_interactions": int,
-    "marking": str, "baselines": list, "verify": int, "torque_margin": (int, float), "torque_filter": int,
-}
-TABLES = {"limits": ("velocity", "acceleration", "torque"), "learner_options": None,
-          "plant_options": None}
+#: TOML tables holding options (``[limits]``) → the options in them.
+TABLES = {table: [name for name, spec in OPTIONS.items() if spec.table == table]
+          for table in dict.fromkeys(spec.table for spec in OPTIONS.values() if spec.table)}
+#: Top-level TOML keys (options and old names) → the kinds of value they take.
+CONFIG_KEYS = {name: value_kinds(name, toml=True) for name, spec in OPTIONS.items() if not spec.table}
+CONFIG_KEYS.update({alias: CONFIG_KEYS[name] for name in CONFIG_KEYS for alias in OPTIONS[name].aliases})
+#: The kinds of value each ``PlanConfig`` field may hold in ``plan.json`` (checked by ``plan()``).
+PLAN_FIELDS = {name: value_kinds(name) for name in OPTIONS}
 
 
 def load_config(file: str) -> dict:
@@ -66,67 +71,28 @@ def load_config(file: str) -> dict:
             if not isinstance(value, dict):
                 raise ConfigError(f"{file}: '{raw_key}' must be a table ([{raw_key}])")
             allowed = TABLES[key]
-            if key == "limits":
-                for name, vec in value.items():
-                    if name not in allowed:
-                        raise ConfigError(f"{file}: unknown limit '{name}' (limits: {', '.join(allowed)})")
-                    if not isinstance(vec, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                            for v in vec):
-                        raise ConfigError(f"{file}: limits.{name} must be a list of numbers")
-                    out[name] = [float(v) for v in vec]
-            else:
-                out[key] = {k.replace("-", "_"): v for k, v in value.items()}
+            for name, vec in value.items():
+                if name not in allowed:
+                    raise ConfigError(f"{file}: unknown limit '{name}' ({key}: {', '.join(allowed)})")
+                if not accepts(value_kinds(name, toml=True), vec) or not isinstance(vec, list):
+                    raise ConfigError(f"{file}: {key}.{name} must be a list of numbers")
+                out[name] = [float(v) for v in vec]
             continue
         if key not in CONFIG_KEYS:
             known = ", ".join(sorted([*CONFIG_KEYS, *TABLES]))
             raise ConfigError(f"{file}: unknown key '{raw_key}' (keys: {known})")
-        expected = CONFIG_KEYS[key]
-        if isinstance(value, bool) or not isinstance(value, expected):
-            raise ConfigError(f"{file}: '{raw_key}' has the wrong type ({type(value).__name__})")
+        kinds = CONFIG_KEYS[key]
+        if kinds == ("a table",):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{file}: '{raw_key}' must be a table ([{raw_key}])")
+            value = {k.replace("-", "_"): v for k, v in value.items()}
+        elif not accepts(kinds, value):
+            raise ConfigError(f"{file}: '{raw_key}' has the wrong type ({type(value).__name__}; "
+                              f"it takes {' or '.join(kinds)})")
         if key == "grid":
             value = parse_grid(value if isinstance(value, str) else "x".join(str(v) for v in value))
         out[key] = value
-    return out
-
-
-
-def _number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _integer(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _profile(value) -> bool:
-    from topto.plants.mismatch import MismatchProfile     # recorded as a table, or already read back
-
-    return isinstance(value, (dict, MismatchProfile))
-
-
-#: What each kind of value named in PLAN_FIELDS accepts.
-_KINDS = {
-    "null": lambda v: v is None,
-    "a name": lambda v: isinstance(v, str),
-    "an integer": _integer,
-    "a number": _number,
-    "two integers": lambda v: isinstance(v, (list, tuple)) and len(v) == 2 and all(map(_integer, v)),
-    "a list of numbers": lambda v: isinstance(v, (list, tuple)) and all(map(_number, v)),
-    "a list of names": lambda v: isinstance(v, (list, tuple)) and all(isinstance(x, str) for x in v),
-    "a table": lambda v: isinstance(v, dict) and all(isinstance(k, str) for k in v),
-    "a profile": _profile,
-}
-#: The kinds of value each ``PlanConfig`` field may hold (the values are checked by ``plan()``).
-PLAN_FIELDS = {
-    **dict.fromkeys(("robot", "path", "plant", "learner", "constraints", "marking"), ("a name",)),
-    "out": ("a name", "null"), "mismatch": ("a name", "a profile", "null"),
-    "grid": ("two integers", "null"), "episodes": ("an integer", "null"),
-    **dict.fromkeys(("seed", "max_interactions", "verify", "torque_filter"), ("an integer",)),
-    **dict.fromkeys(("control_period", "torque_margin"), ("a number",)),
-    **dict.fromkeys(("velocity", "acceleration", "torque"), ("a list of numbers", "null")),
-    **dict.fromkeys(("learner_options", "plant_options"), ("a table",)),
-    "baselines": ("a list of names",),
-}
+    return canonical_fields(out, file)
 
 
 def check_plan_fields(fields: dict, where: str) -> None:
@@ -134,14 +100,15 @@ def check_plan_fields(fields: dict, where: str) -> None:
 
     For a configuration read from a file topto wrote (``plan.json``, ``--resume``) that
     may have been edited by hand: a field of the wrong JSON type would otherwise fail
-    deep inside ``plan()``. Unknown fields are left to the caller.
+    deep inside ``plan()``. Old names (``marking``) are checked as their field; unknown
+    fields are left to the caller.
 
     Raises:
         ConfigError: ``where: 'field' must be …, got …``.
     """
-    for key, value in fields.items():
+    for key, value in canonical_fields(fields, where).items():
         kinds = PLAN_FIELDS.get(key)
-        if kinds is not None and not any(_KINDS[kind](value) for kind in kinds):
+        if kinds is not None and not accepts(kinds, value):
             shown = repr(value)
             shown = shown if len(shown) <= 40 else shown[:37] + "..."
             raise ConfigError(f"{where}: '{key}' must be {' or '.join(kinds)}, got {shown}")

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from topto.core.errors import ConfigError
+from topto.core.checks import check_number
 from topto.app.plan import PlanConfig, _call_with_supported, load_path, plan
 from topto.robots.limits import resolve_limits
 from topto.core.files import write_json
@@ -43,8 +43,7 @@ def compare(path: str = "line", learners=("topto-sarsa", "sarsa"), seeds: int = 
     from topto.robots.robot import load_robot
 
     reg = registry or get_registry()
-    if isinstance(seeds, bool) or not isinstance(seeds, int) or not 1 <= seeds <= 1000:
-        raise ConfigError(f"seeds must be an integer in [1, 1000], got {seeds!r}")
+    check_number(seeds, "seeds", 1, 1000, integer=True)
     factories = {name: reg.get("learner", name) for name in learners}
     config = PlanConfig(robot=robot, path=path, grid=grid)
     arm = load_robot(robot, reg)

@@ -25,11 +25,14 @@ from typing import Callable
 import numpy as np
 
 from topto import __version__
+# The options, each defined once (DEFAULT_MISMATCH: the profile of plants that take one when none is given).
+from topto.app.options import (DEFAULT_MAX_INTERACTIONS, DEFAULT_MISMATCH, MAX_CONTROL_PERIOD,  # noqa: F401
+                               MIN_CONTROL_PERIOD, PlanConfig, canonical_fields, check_config)
 from topto.core.errors import (ConfigError, Interrupted, LearningError, MeasurementPending, PlantError, ToptoError,
                      first_line, read_text)
 from topto.updates.marking import Violations, find_violations
 from topto.robots.limits import resolve_limits
-from topto.core.problem import build_problem, check_grid_fits
+from topto.core.problem import build_problem
 from topto.runs.checkpoint import (LEARNED_FILE, RECORD_FILE, RUN_FILE, STATE_FILE, STEP1_FILE, InteractionWriter,
                          committed_folders, drop_partial, fingerprint, load_learned, read_committed, save_learned,
                          save_state, write_run_arrays)
@@ -41,12 +44,6 @@ __all__ = ["PlanConfig", "PlanResult", "Interaction", "plan", "resolve_limits", 
            "SafetyError", "SUMMARY_SCHEMA", "DEFAULT_MISMATCH"]
 
 SUMMARY_SCHEMA = 2
-#: Mismatch profile given to plants that take one when --mismatch is not set.
-DEFAULT_MISMATCH = "default"
-#: Default cap on plant runs (the paper needed 55 on the line).
-DEFAULT_MAX_INTERACTIONS = 300
-#: Accepted control periods [s]: 10 µs (fast drives) to 100 ms.
-MIN_CONTROL_PERIOD, MAX_CONTROL_PERIOD = 1e-5, 0.1
 #: Plant arguments set by topto itself, not by --plant-opt.
 RESERVED_PLANT_OPTIONS = ("robot", "control_period", "seed", "mismatch", "torque_limit",
                           "velocity_limit", "run_dir")
@@ -56,48 +53,6 @@ PLAN_FILE = "plan.json"
 PLAN_SCHEMA = 2
 #: Longest trajectory, in control samples, that topto samples and sends (~28 h at 1 ms).
 MAX_SAMPLES = 10 ** 8
-
-
-@dataclass
-class PlanConfig:
-    """Everything ``topto plan`` needs; every field has the CLI option of the same name.
-
-    Limits are per joint in SI units ([rad/s], [rad/s²], [N·m]); None takes the
-    default (URDF velocities, the robot's default accelerations — the paper's
-    for ``topto6`` — and its default torques or the URDF efforts).
-    """
-
-    robot: str = "topto6"
-    path: str = "line"
-    plant: str = "pinocchio"
-    #: ``topto-sarsa-plus`` (issue 8); the paper's own is ``topto-sarsa``.
-    learner: str = "topto-sarsa-plus"
-    constraints: str = "kinematic"
-    grid: tuple[int, int] | None = None
-    seed: int = 0
-    episodes: int | None = None
-    velocity: list[float] | None = None
-    acceleration: list[float] | None = None
-    torque: list[float] | None = None
-    control_period: float = 1e-3
-    learner_options: dict = field(default_factory=dict)
-    plant_options: dict = field(default_factory=dict)
-    out: str | None = None
-    #: Mismatch profile (name or TOML file) for plants that take one; None: ``default``.
-    mismatch: str | None = None
-    #: Most runs on the plant, the step-1 run included (1: step 1 only).
-    max_interactions: int = DEFAULT_MAX_INTERACTIONS
-    #: Marking strategy of step 2 (``transition``: fewest runs on the benchmarks; the paper's is ``paper``).
-    marking: str = "transition"
-    #: Model-based planners (``toppra``, ``dp-torque``) planned on the nominal model and run
-    #: on the plant after the loop, for comparison.
-    baselines: list = field(default_factory=list)
-    #: Runs of the final trajectory after its first clean one that must be clean too.
-    verify: int = 0
-    #: A measured sample is over when it passes (1 − torque_margin) × the limit.
-    torque_margin: float = 0.0
-    #: Odd window of the running median of |τ| before comparing (1: none).
-    torque_filter: int = 1
 
 
 @dataclass
@@ -238,7 +193,7 @@ def _refuse_another_run(out: str, record: dict) -> None:
     new = json.loads(json.dumps(record["config"]))
     new.pop("out", None)               # a run directory moved elsewhere is the same run
     if isinstance(old, dict):
-        old = {k: v for k, v in old.items() if k != "out"}
+        old = {k: v for k, v in canonical_fields(old, target).items() if k != "out"}    # marking: update
         # A key added to PlanConfig since that run was recorded takes its default there.
         defaults = json.loads(json.dumps(dataclasses.asdict(PlanConfig())))
         old = {**{k: defaults[k] for k in new if k not in old and k in defaults}, **old}
@@ -273,6 +228,8 @@ def resume_config(run_dir: str) -> PlanConfig:
     if schema != PLAN_SCHEMA:
         raise ConfigError(f"--resume {run_dir}: written by topto {record.get('topto_version', '?')} "
                           f"(schema {schema}); this topto reads schema {PLAN_SCHEMA}")
+    # Old names (``marking``, topto 0.1.0) are read as their option's (``update``).
+    fields = canonical_fields(fields, f"--resume {run_dir}: {PLAN_FILE}")
     known = {f.name for f in dataclasses.fields(PlanConfig)}
     if set(fields) - known:
         raise ConfigError(f"--resume {run_dir}: unknown keys {sorted(set(fields) - known)} in {PLAN_FILE}")
@@ -415,35 +372,8 @@ def preflight(config: PlanConfig, registry=None) -> _Checked:
         from topto.plants.mismatch import load_profile
 
         profile = load_profile(DEFAULT_MISMATCH if config.mismatch is None else config.mismatch)
-    grid = config.grid
-    if grid is not None and not (isinstance(grid, (tuple, list)) and len(grid) == 2
-                                 and all(isinstance(v, int) and not isinstance(v, bool) for v in grid)):
-        raise ConfigError(f"grid must be two integers N x M, got {grid!r}")
-    if config.grid is not None:
-        check_grid_fits(*config.grid)
-    if isinstance(config.seed, bool) or not isinstance(config.seed, int) or not 0 <= config.seed < 2 ** 63:
-        raise ConfigError(f"seed must be an integer in [0, 2^63), got {config.seed!r}")
-    period = config.control_period
-    if not isinstance(period, (int, float)) or not (MIN_CONTROL_PERIOD <= period <= MAX_CONTROL_PERIOD):
-        raise ConfigError(f"control period must be between {MIN_CONTROL_PERIOD:g} and "
-                          f"{MAX_CONTROL_PERIOD:g} s, got {period!r}")
-    runs = config.max_interactions
-    if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= 100_000:
-        raise ConfigError(f"max interactions must be an integer in [1, 100000], got {runs!r}")
-    if isinstance(config.verify, bool) or not isinstance(config.verify, int) or not 0 <= config.verify <= 1000:
-        raise ConfigError(f"verify must be an integer in [0, 1000], got {config.verify!r}")
-    margin, window = config.torque_margin, config.torque_filter
-    if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0.0 <= margin < 0.5:
-        raise ConfigError(f"torque margin must be a number in [0, 0.5), got {margin!r}")
-    if isinstance(window, bool) or not isinstance(window, int) or window < 1 or window % 2 == 0 or window > 101:
-        raise ConfigError(f"torque filter must be an odd integer in [1, 101], got {window!r}")
-    from topto.baselines import BASELINES
-
-    if not isinstance(config.baselines, (list, tuple)):
-        raise ConfigError(f"baselines must be a list of names, got {config.baselines!r}")
-    unknown = [str(b) for b in config.baselines if b not in BASELINES]
-    if unknown:
-        raise ConfigError(f"unknown baseline {', '.join(unknown)} (known: {', '.join(BASELINES)})")
+    # Every number, kind, the grid's size and the baselines, from the schema (topto.app.options).
+    check_config(config)
     if config.episodes is not None:
         takes = _keywords(learner_factory)
         if takes is not None and "max_episodes" not in takes:

@@ -5,7 +5,7 @@ A sweep file names axes, whose product gives the cases, and options fixed for al
     [axes]                       # each a list; any PlanConfig field (topto plan's options)
     path = ["line", "cosine", "cell/paths/"]   # a folder: every .csv and .json in it
     learner = ["topto-sarsa-plus", "topto-sarsa"]
-    marking = ["transition", "paper"]
+    update = ["transition", "paper"]          # old name: marking
     seed = [0, 1, 2]
     grid = ["350x500"]
 
@@ -37,6 +37,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
+from topto.core.checks import check_number
 from topto.core.errors import ConfigError, Interrupted, ToptoError, first_line, read_text
 from topto.core.files import atomic_write, write_json
 
@@ -87,6 +88,7 @@ def load_sweep(file: str, registry=None) -> Sweep:
     """
     import tomllib
 
+    from topto.app.options import ALIASES
     from topto.app.plan import PlanConfig
 
     text = read_text(file, "sweep file", ConfigError)
@@ -97,7 +99,8 @@ def load_sweep(file: str, registry=None) -> Sweep:
     unknown = sorted(set(doc) - {"axes", "fixed", "case"})
     if unknown:
         raise ConfigError(f"{file}: unknown table {unknown[0]!r} (a sweep has [axes], [fixed] and [[case]])")
-    fields = {f.name for f in dataclasses.fields(PlanConfig)} - {"out"}
+    # Old names (marking) are kept as written: the case ids of a sweep started by topto 0.1.0 stay.
+    fields = ({f.name for f in dataclasses.fields(PlanConfig)} | set(ALIASES)) - {"out"}
     axes, fixed, explicit = doc.get("axes", {}), doc.get("fixed", {}), doc.get("case", [])
     if not isinstance(axes, dict) or not isinstance(fixed, dict) or not isinstance(explicit, list):
         raise ConfigError(f"{file}: [axes] and [fixed] must be tables, [[case]] an array of tables")
@@ -275,8 +278,7 @@ def run_sweep(sweep: Sweep, out: str, *, workers: int = 1, scheduler: str | None
         scheduler: Address of a Dask scheduler (``tcp://127.0.0.1:8786``): run there instead.
         on_update: ``on_update({"done", "running", "failed", "total"})`` as cases start and end.
     """
-    if isinstance(workers, bool) or not isinstance(workers, int) or not 0 <= workers <= 256:
-        raise ConfigError(f"--workers must be an integer in [0, 256], got {workers!r}")
+    check_number(workers, "--workers", 0, 256, integer=True)
     prepare_out(out)
     _record_sweep(sweep, out)
     folders = [os.path.join(os.path.abspath(out), "cases", sweep.case_id(c)) for c in sweep.cases]
@@ -377,15 +379,17 @@ def _record_sweep(sweep: Sweep, out: str) -> None:
 
 
 #: Options every row names, axis or not (what a case ran with, its defaults included).
-IDENTITY = ("robot", "path", "plant", "learner", "marking", "mismatch", "seed")
+IDENTITY = ("robot", "path", "plant", "learner", "update", "mismatch", "seed")
 
 
 def _write_results(sweep: Sweep, out: str, rows: list) -> None:
+    from topto.app.options import canonical_fields
     from topto.app.plan import PlanConfig
 
     defaults = dataclasses.asdict(PlanConfig())
-    extra = [k for k in IDENTITY if k not in sweep.axes]
-    columns = ["case", *sweep.axes, *extra, *RESULT_COLUMNS]
+    axes = list(canonical_fields(dict.fromkeys(sweep.axes)))      # a marking axis is the update column
+    extra = [k for k in IDENTITY if k not in axes]
+    columns = ["case", *axes, *extra, *RESULT_COLUMNS]
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
     writer.writeheader()
@@ -393,7 +397,7 @@ def _write_results(sweep: Sweep, out: str, rows: list) -> None:
         if row is None:
             continue
         values = {k: ("x".join(map(str, v)) if isinstance(v, (tuple, list)) else v)
-                  for k, v in {**{k: defaults[k] for k in extra}, **case}.items()}
+                  for k, v in {**{k: defaults[k] for k in extra}, **canonical_fields(case)}.items()}
         if "path" in values and os.path.isfile(str(values["path"])):
             values["path"] = os.path.basename(values["path"])
         writer.writerow({"case": sweep.case_id(case), **values, **row})

@@ -13,7 +13,8 @@ __all__ = ["sweep_report"]
 
 
 def _group_key(row: dict) -> tuple[str, str]:
-    return (str(row.get("learner") or "default"), str(row.get("marking") or "default"))
+    # "marking": the column's name in results.csv of topto 0.1.0.
+    return (str(row.get("learner") or "default"), str(row.get("update") or row.get("marking") or "default"))
 
 
 def _median(values):
@@ -45,8 +46,8 @@ def sweep_report(out: str) -> list[str]:
              f"{len(rows)} cases: {sum(r['status'] in FINISHED for r in rows)} "
              f"finished, {sum(r['status'] == 'violation-free' for r in rows)} violation-free, "
              f"{sum(r['status'] not in FINISHED for r in rows)} failed.", "",
-             "Medians over the cases of each learner and marking strategy (every path, seed and profile):", "",
-             "| learner | marking | cases | violation-free | T final / T step 1 | runs | T / T_oracle | learn step 1 [s] |",
+             "Medians over the cases of each learner and update (every path, seed and profile):", "",
+             "| learner | update | cases | violation-free | T final / T step 1 | runs | T / T_oracle | learn step 1 [s] |",
              "|---|---|---|---|---|---|---|---|"]
     for (learner, marking), members in sorted(groups.items()):
         lines.append(f"| {learner} | {marking} | {len(members)} | "
@@ -73,7 +74,7 @@ def sweep_report(out: str) -> list[str]:
     files.append(os.path.join(out, "T_final_vs_runs.png"))
     fig.savefig(files[-1], dpi=110)
     plt.close(fig)
-    # Box plot over seeds: T_final / T_step1 of each learner and marking strategy.
+    # Box plot over seeds: T_final / T_step1 of each learner and update.
     labels, data = [], []
     for (learner, marking), members in sorted(groups.items()):
         values = [r["T_over_step1"] for r in members if isinstance(r["T_over_step1"], float)]
