@@ -7,7 +7,7 @@ import json
 import os
 
 from topto import __version__
-from topto.app.options import PlanConfig
+from topto.app.options import PlanConfig, canonical_fields
 from topto.core.errors import ConfigError, read_text
 
 __all__ = ["PLAN_FILE", "PLAN_SCHEMA", "plan_record", "refuse_another_run", "resume_config"]
@@ -49,7 +49,7 @@ def refuse_another_run(out: str, record: dict) -> None:
     new = json.loads(json.dumps(record["config"]))
     new.pop("out", None)               # a run directory moved elsewhere is the same run
     if isinstance(old, dict):
-        old = {k: v for k, v in old.items() if k != "out"}
+        old = {k: v for k, v in canonical_fields(old, target).items() if k != "out"}    # marking: update
         # A key added to PlanConfig since that run was recorded takes its default there.
         defaults = json.loads(json.dumps(dataclasses.asdict(PlanConfig())))
         old = {**{k: defaults[k] for k in new if k not in old and k in defaults}, **old}
@@ -84,6 +84,8 @@ def resume_config(run_dir: str) -> PlanConfig:
     if schema != PLAN_SCHEMA:
         raise ConfigError(f"--resume {run_dir}: written by topto {record.get('topto_version', '?')} "
                           f"(schema {schema}); this topto reads schema {PLAN_SCHEMA}")
+    # Old names (``marking``, topto 0.1.0) are read as their option's (``update``).
+    fields = canonical_fields(fields, f"--resume {run_dir}: {PLAN_FILE}")
     known = {f.name for f in dataclasses.fields(PlanConfig)}
     if set(fields) - known:
         raise ConfigError(f"--resume {run_dir}: unknown keys {sorted(set(fields) - known)} in {PLAN_FILE}")
