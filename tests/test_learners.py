@@ -98,12 +98,12 @@ def test_unreachable_goal_says_where_the_reachable_set_ends(small_problem):
 
 def _stalled(state):
     """A copy of a learner state in which every action from (0, 0) has Q < 0."""
-    from topto.learners import _kernels as K
+    from topto.learners import qtable as Q
 
     blk = state.blk.copy()
     o = state.offsets[0, 0]
-    width = int(blk[o + K.B_HI] - blk[o + K.B_LO]) + 1
-    blk[o + K.B_HEAD:o + K.B_HEAD + width] = -1.0
+    width = int(blk[o + Q.B_HI] - blk[o + Q.B_LO]) + 1
+    blk[o + Q.B_HEAD:o + Q.B_HEAD + width] = -1.0
     return type(state)(offsets=state.offsets, blk=blk, widths=state.widths, rng=state.rng.copy())
 
 

@@ -6,8 +6,10 @@ Everything here works on plain arrays so that it compiles with ``cache=True``:
 - ``feasible``: bool ``(N, M)``, states that may be visited (MVC, last column,
   states marked from measurements);
 - ``sd``: ``(M,)`` grid pseudo-velocities [1/s]; ``ds``: column spacing [-];
-- ``offsets``: int64 ``(N−1, M)``, index in the flat ``q`` array of the action
-  ``lo[i, j]`` of state (i, j) (a ragged Q table: only in-range actions are stored).
+- ``offsets, blk``: the ragged Q table, one block of header and Q per state
+  (layout in :mod:`topto.learners.qtable`);
+- ``ctrl, saved, best, …``: the episode record and its counters, and the
+  bookkeeping every episodic learner shares (:mod:`topto.learners.episodes`).
 
 Random numbers come from a xorshift64* generator whose state lives in a
 ``uint64[1]`` array, so a learner can stop, save its state and continue with
@@ -22,6 +24,10 @@ import numpy as np
 
 from topto.core.jit import njit
 from topto.core.ranges import action_ranges
+from topto.learners.episodes import (
+    C_EPISODE, C_FIRST, C_GREEDY, C_SIZE, C_STALL_RESETS, C_STATUS, C_STEPS, EV_DONE, EV_NONE,
+    STATUS_STALLED, episode_epsilon, episode_gate, path_time, record_success)
+from topto.learners.qtable import B_FEAS, B_HEAD, B_HI, B_LO, B_TOP, make_blocks, q_values, set_feasible
 from topto.learners.rng import randint as _randint
 from topto.learners.rng import seed_state
 from topto.learners.rng import uniform as _uniform
@@ -139,98 +145,8 @@ def _forward_reach(lo, hi, feasible):
 # SARSA / TOPTO-SARSA episodes
 # ---------------------------------------------------------------------------
 
-# Layout of the ``ctrl`` int64 array (in/out state of the episode loop).
-C_EPISODE = 0          # episodes run so far
-C_GREEDY = 1           # 1 while ε is set to 0 after a success (Alg. 3 line 25)
-C_HAVE_SAVED = 2       # 1 once a greedy policy has been saved
-C_STATUS = 3           # see STATUS_*
-C_FIRST = 4            # first successful episode (1-based), -1 before
-C_SUCCESSES = 5        # successful episodes so far
-C_HIST = 6             # entries used in the history arrays
-C_STALL_RESETS = 7     # times the start-state stall guard fired
-C_STEPS = 8            # steps (actions taken) so far
-C_SIZE = 9
-
-STATUS_RUNNING = 0
-STATUS_CONVERGED = 1
-STATUS_CAP = 2
-STATUS_STALLED = 3
-
-# Events returned by ``run_episodes``.
-EV_CHUNK = 0
-EV_FIRST_SUCCESS = 1
-EV_DONE = 2
-
 MODE_SARSA = 0
 MODE_TOPTO = 1
-
-
-# The Q table and the per-state data live in one float64 array ``blk``: each state
-# (i, j) owns a block starting at ``offsets[i, j]``:
-#
-#     [lo, hi, top, feasible, Q(hi), Q(hi−1), …, Q(lo)]
-#
-# A step reads the block of the state it lands in and, almost always, the Q of
-# the highest actions, which follow the header in the same or the next cache
-# line. The hot loop is bound by memory latency, so one block per step (plus the
-# small ``offsets`` table, which stays in cache) instead of scattered arrays is
-# what makes it fast. Integers are stored exactly as floats (< 2⁵³).
-B_LO = 0       # lowest next-velocity index in range
-B_HI = 1       # highest next-velocity index in range
-B_TOP = 2      # highest action that may still have Q ≥ 0 (see _choose)
-B_FEAS = 3     # 1.0 if the state may be visited (refreshed by set_feasible)
-B_HEAD = 4     # header length; Q(j') is at offset + B_HEAD + (hi − j')
-
-
-def make_blocks(lo, hi):
-    """Allocate ``(offsets, blk)`` for the action table ``lo, hi`` (Q = 0, top = hi).
-
-    ``blk`` is allocated by NumPy, not inside numba: NumPy asks the kernel for
-    transparent huge pages on large arrays, which removes most TLB misses of the
-    random accesses into a table of tens of MB (numba's allocator does not).
-    """
-    size = B_HEAD + np.maximum(hi.astype(np.int64) - lo + 1, 0)
-    # Blocks are laid out velocity-major: (i, j) is followed by (i+1, j). An episode
-    # moves to i+1 at a nearby j, so its accesses run along a few nearly sequential
-    # streams that the hardware prefetcher follows, not one jump per step.
-    order = size.T.ravel()
-    ends = np.cumsum(order)
-    offsets = np.ascontiguousarray((ends - order).reshape(size.shape[::-1]).T)
-    blk = np.zeros(int(ends[-1]) if ends.size else 0)
-    _fill_headers(offsets, blk, lo, hi)
-    return offsets, blk
-
-
-@njit(cache=True)
-def _fill_headers(offsets, blk, lo, hi):
-    nseg, m = lo.shape
-    for i in range(nseg):
-        for j in range(m):
-            o = offsets[i, j]
-            blk[o + B_LO] = lo[i, j]
-            blk[o + B_HI] = hi[i, j]
-            blk[o + B_TOP] = hi[i, j]
-
-
-@njit(cache=True)
-def set_feasible(offsets, blk, feasible):
-    """Copy the feasible-state mask (columns 0 … N−2) into the blocks."""
-    nseg, m = offsets.shape
-    for i in range(nseg):
-        for j in range(m):
-            blk[offsets[i, j] + B_FEAS] = 1.0 if feasible[i, j] else 0.0
-
-
-@njit(cache=True)
-def q_values(offsets, blk, i, j):
-    """Q of the actions lo … hi of state (i, j), in increasing j' (for inspection)."""
-    o = offsets[i, j]
-    lo = int(blk[o + B_LO])
-    hi = int(blk[o + B_HI])
-    out = np.empty(max(hi - lo + 1, 0))
-    for jp in range(lo, hi + 1):
-        out[jp - lo] = blk[o + B_HEAD + hi - jp]
-    return out
 
 
 @njit(cache=True)
@@ -304,7 +220,7 @@ def _choose(i, j, eps, mode, offsets, blk, n, rng):
 
 @njit(cache=True)
 def run_episodes(offsets, blk, feasible, sd, ds, params, mode, backprop, stall_guard, rng,
-                 ctrl, saved, best, scratch_path, scratch_q, hist_ep, hist_t, times,
+                 scratch_q, ctrl, saved, best, scratch_path, hist_ep, hist_t, times,
                  max_episodes, chunk_end):
     """Run episodes of SARSA (Alg. 2) or TOPTO-SARSA (Alg. 3) until an event.
 
@@ -317,16 +233,12 @@ def run_episodes(offsets, blk, feasible, sd, ds, params, mode, backprop, stall_g
     alpha, gamma, rho, eps0 = params[0], params[1], params[2], params[3]
     episode = ctrl[C_EPISODE]
     steps = ctrl[C_STEPS]
-    event = EV_CHUNK
     while True:
-        if episode >= max_episodes:
-            ctrl[C_STATUS] = STATUS_CAP
-            event = EV_DONE
-            break
-        if episode >= chunk_end:
+        event = episode_gate(ctrl, episode, max_episodes, chunk_end)
+        if event != EV_NONE:
             break
         episode += 1
-        eps = 0.0 if ctrl[C_GREEDY] == 1 else eps0
+        eps = episode_epsilon(ctrl, eps0)
         i = 0
         j = 0
         act = _choose(0, 0, eps, mode, offsets, blk, n, rng)
@@ -397,41 +309,12 @@ def run_episodes(offsets, blk, feasible, sd, ds, params, mode, backprop, stall_g
                 break
         if not success:
             continue
-        # Trajectory time, summed only for successes (a division per step costs).
-        total = 0.0
-        for c in range(n - 1):
-            total += 2.0 * ds / (sd[scratch_path[c]] + sd[scratch_path[c + 1]])
-        ctrl[C_SUCCESSES] += 1
-        h = ctrl[C_HIST]
-        if h < hist_ep.size:
-            hist_ep[h] = episode
-            hist_t[h] = total
-            ctrl[C_HIST] = h + 1
-        if total < times[1]:
-            times[1] = total
-            best[:] = scratch_path
-        first = ctrl[C_FIRST] < 0
-        if first:
-            ctrl[C_FIRST] = episode
-        if ctrl[C_GREEDY] == 0:
-            ctrl[C_GREEDY] = 1                      # Alg. 3 line 25: exploit next
-        else:
-            same = ctrl[C_HAVE_SAVED] == 1
-            if same:
-                for c in range(n):
-                    if saved[c] != scratch_path[c]:
-                        same = False
-                        break
-            if same:
-                ctrl[C_STATUS] = STATUS_CONVERGED   # Alg. 3 line 30
-                event = EV_DONE
-                break
-            saved[:] = scratch_path                 # line 28: save, explore again
-            times[0] = total
-            ctrl[C_HAVE_SAVED] = 1
-            ctrl[C_GREEDY] = 0
-        if first:
-            event = EV_FIRST_SUCCESS
+        # Trajectory time, summed only for successes (a division per step costs);
+        # Alg. 3 lines 23–30: two identical greedy successes in a row converge, a new
+        # greedy path is saved and exploration resumes.
+        event = record_success(ctrl, saved, best, scratch_path, hist_ep, hist_t, times, episode,
+                               path_time(scratch_path, sd, ds), ctrl[C_GREEDY] == 0, 2, True)
+        if event != EV_NONE:
             break
     ctrl[C_EPISODE] = episode
     ctrl[C_STEPS] = steps
@@ -518,6 +401,6 @@ def warm_up() -> None:
     ctrl[C_FIRST] = -1
     for mode, backprop in ((MODE_SARSA, False), (MODE_TOPTO, True)):
         run_episodes(offsets, blk, feasible, sd, 1.0 / 3, np.array([0.8, 0.8, 0.8, 0.4]), mode,
-                     backprop, True, seed_state(0), ctrl.copy(), np.zeros(n, np.int32),
-                     np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n, np.int64),
+                     backprop, True, seed_state(0), np.zeros(n, np.int64), ctrl.copy(),
+                     np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n, np.int32),
                      np.zeros(4, np.int64), np.zeros(4), np.array([np.inf, np.inf]), 10, 10)

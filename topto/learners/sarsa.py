@@ -2,7 +2,9 @@
 
 Shared with ``topto-sarsa`` (Algorithm 3), which differs in its exploitation
 rule and its penalty back-propagation. Choices where the paper is ambiguous are
-documented where they are made, in ``_kernels.py`` (DESIGN.md §1):
+documented where they are made, in ``_kernels.py`` (DESIGN.md §1); the Q table's
+layout is :mod:`topto.learners.qtable`'s, the episode bookkeeping and the chunked
+driver are :mod:`topto.learners.episodes`' (shared with plugin learners):
 
 - next velocities are rounded inward to the grid (``ceil(lo) … floor(hi)``);
   states left with no action are dead ends;
@@ -15,7 +17,6 @@ documented where they are made, in ``_kernels.py`` (DESIGN.md §1):
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,18 +24,15 @@ import numpy as np
 from topto.core.errors import ConfigError, LearningError
 from topto.core.problem import PhaseProblem
 from topto.learners import _kernels as K
+from topto.learners import qtable
 from topto.learners.base import Learner, LearnResult, reachable_column
+from topto.learners.episodes import Episodes
 from topto.learners.dp import unreachable_message
 
 __all__ = ["SarsaLearner", "SarsaState"]
 
 #: Default episode cap: the paper's 100 000 is tight (DESIGN.md §1 pitfall 6).
 DEFAULT_MAX_EPISODES = 200_000
-#: Episodes per kernel call between progress updates.
-CHUNK = 4096
-#: Most successful episodes kept in the convergence history (Fig. 7); the count
-#: of all successes is reported apart, so a truncated history is visible.
-HISTORY = 1_000_000
 
 
 @dataclass
@@ -43,7 +41,7 @@ class SarsaState:
 
     Attributes:
         offsets: Start of each state's block in ``blk``, shape ``(N−1, M)``.
-        blk: Q table and per-state data (layout in ``_kernels.make_blocks``).
+        blk: Q table and per-state data (layout in :mod:`topto.learners.qtable`).
         widths: Number of actions of each state (checks the grid is the same).
         rng: xorshift64* generator state (continues the random stream).
         saved: Last saved greedy policy (velocity index per column) or None.
@@ -121,7 +119,7 @@ class SarsaLearner(Learner):
         return p
 
     def _fresh_state(self, problem: PhaseProblem) -> SarsaState:
-        offsets, blk = K.make_blocks(problem.actions.lo, problem.actions.hi)
+        offsets, blk = qtable.make_blocks(problem.actions.lo, problem.actions.hi)
         return SarsaState(offsets=offsets, blk=blk, widths=_widths(problem), rng=K.seed_state(self.seed))
 
     def learn(self, problem, *, state=None, progress=None) -> LearnResult:
@@ -132,55 +130,19 @@ class SarsaLearner(Learner):
                 raise ConfigError(f"{self.name}: saved state belongs to another grid or learner")
             state = SarsaState(offsets=state.offsets, blk=state.blk.copy(), widths=state.widths,
                                rng=state.rng.copy(), saved=None)
-        K.set_feasible(state.offsets, state.blk, problem.feasible)
+        qtable.set_feasible(state.offsets, state.blk, problem.feasible)
         g = problem.grid
         n = g.n
         # An unreachable goal would burn the whole episode cap: say so at once.
         reach = reachable_column(problem)
         if reach < n - 1:
             raise LearningError(unreachable_message(problem, reach))
-        ctrl = np.zeros(K.C_SIZE, np.int64)
-        ctrl[K.C_FIRST] = -1
-        saved = np.zeros(n, np.int32)
-        best = np.zeros(n, np.int32)
-        scratch_path = np.zeros(n, np.int32)
-        scratch_q = np.zeros(n, np.int64)
-        hist_ep = np.zeros(min(HISTORY, self.max_episodes), np.int64)
-        hist_t = np.zeros(hist_ep.size)
-        times = np.array([np.inf, np.inf])
+        run = Episodes(n, self.max_episodes)
         params = np.array([self.alpha, self.gamma, self.rho, self.epsilon])
-        first_s = None
-        t0 = time.perf_counter()
-        while True:
-            chunk_end = min(ctrl[K.C_EPISODE] + CHUNK, self.max_episodes)
-            ev = K.run_episodes(state.offsets, state.blk, problem.feasible, g.sd, g.ds, params,
-                                self._mode, self._backprop, self.stall_guard, state.rng, ctrl, saved,
-                                best, scratch_path, scratch_q, hist_ep, hist_t, times,
-                                self.max_episodes, chunk_end)
-            if ev == K.EV_FIRST_SUCCESS and first_s is None:
-                first_s = time.perf_counter() - t0
-            if progress is not None:
-                progress(int(ctrl[K.C_EPISODE]), self.max_episodes)
-            if ev == K.EV_DONE:
-                break
-        elapsed = time.perf_counter() - t0
-        status = {K.STATUS_CONVERGED: "converged", K.STATUS_CAP: "episode-cap",
-                  K.STATUS_STALLED: "stalled"}[int(ctrl[K.C_STATUS])]
-        if ctrl[K.C_HAVE_SAVED]:
-            path, total = saved.copy(), float(times[0])
-        elif np.isfinite(times[1]):
-            path, total = best.copy(), float(times[1])   # only exploring successes
-        else:
-            raise LearningError(
-                f"{self.name} found no successful episode in {int(ctrl[K.C_EPISODE])} episodes "
-                f"({status}); raise --episodes or check the problem with --learner dp")
-        state.saved = path.copy()
-        first = int(ctrl[K.C_FIRST])
-        h = int(ctrl[K.C_HIST])
-        return LearnResult(
-            learner=self.name, path=path, T=total, status=status,
-            episodes=int(ctrl[K.C_EPISODE]), learn_s=elapsed,
-            first_success_episode=first if first > 0 else None, first_success_s=first_s,
-            history=np.column_stack([hist_ep[:h], hist_t[:h]]),
-            stall_resets=int(ctrl[K.C_STALL_RESETS]), successes=int(ctrl[K.C_SUCCESSES]),
+        run.drive(K.run_episodes, state.offsets, state.blk, problem.feasible, g.sd, g.ds, params,
+                  self._mode, self._backprop, self.stall_guard, state.rng, np.zeros(n, np.int64),
+                  progress=progress)
+        # The last saved greedy policy, else (only exploring successes) the fastest one.
+        return run.result(
+            self.name, pick="saved",
             state=state)
