@@ -20,48 +20,34 @@ Q is float32 so that the table of the paper's grids (3–5 million actions) stay
 a 32 MB last-level cache: the backward replay is bound by memory latency. Values
 are times of ~1 s, so float32 rounding is ~1e-7 s per update.
 
-Random numbers come from :mod:`topto.learners.rng` (xorshift64*, state in a
-``uint64[1]`` array), so that a learner can stop, keep its state and continue the
-same stream: seeded runs are bit-for-bit repeatable.
+The episode record (``ctrl`` counters, saved/best paths, history), its bookkeeping
+and the chunked driver are topto's episode API (:mod:`topto.learners.episodes`):
+this module holds only what Q-learning does differently — its table, its start,
+its choice of action and its update. Random numbers come from
+:mod:`topto.learners.rng` (xorshift64*, state in a ``uint64[1]`` array), so that a
+learner can stop, keep its state and continue the same stream: seeded runs are
+bit-for-bit repeatable. ``njit`` comes from :mod:`topto.core.jit`, which puts
+numba's cache in the user's cache folder (an installed package must not write a
+``__pycache__`` next to its files).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-# topto's seeded generator for kernels; imported before numba, since it also points
-# numba's cache at the user's cache folder (an installed package must not write a
-# __pycache__ next to its files).
+from topto.core.jit import njit
+from topto.learners.episodes import (
+    C_EPISODE, C_STATUS, C_STEPS, C_SUCCESSES, EV_DONE, EV_NONE, STATUS_CONVERGED, STATUS_STALLED,
+    Episodes, episode_epsilon, episode_gate, path_time, record_success)
+from topto.learners.qtable import ragged_offsets
 from topto.learners.rng import randint as _randint
 from topto.learners.rng import seed_state
 from topto.learners.rng import uniform as _uniform
 
-from numba import njit  # noqa: E402  (after topto.learners.rng, see above)
-
-__all__ = ["seed_state"]
+# Read by the learner (the status of a run, its success count).
+__all__ = ["seed_state", "C_STATUS", "C_SUCCESSES", "STATUS_STALLED"]
 
 DEAD = np.float32(-np.inf)
-
-# Layout of the ``ctrl`` int64 array (in/out state of the episode loop).
-C_EPISODE = 0          # episodes run so far
-C_GREEDY = 1           # 1 while episodes are greedy (ε = 0) after a success
-C_HAVE_SAVED = 2       # 1 once a greedy success has been saved
-C_STATUS = 3           # see STATUS_*
-C_FIRST = 4            # first successful episode (1-based), −1 before
-C_SUCCESSES = 5        # successful episodes so far
-C_HIST = 6             # entries used in the history arrays
-C_STREAK = 7           # consecutive greedy successes along the saved path
-C_STEPS = 8            # steps (actions taken) so far
-C_SIZE = 9
-
-STATUS_RUNNING = 0
-STATUS_CONVERGED = 1
-STATUS_CAP = 2
-STATUS_DEAD = 3        # every action from (0, 0) is dead: no trajectory
-
-EV_CHUNK = 0
-EV_FIRST_SUCCESS = 1
-EV_DONE = 2
 
 INIT_OPTIMISTIC = 0
 INIT_ZERO = 1
@@ -188,16 +174,10 @@ def stored_ranges(lo, hi, feasible, h, init):
 
 
 def make_offsets(qlo, qhi):
-    """``(off, size)``: ragged Q-table offsets, laid out velocity-major.
-
-    (i, j) is followed by (i+1, j): an episode moves to i+1 at a nearby j, so the
-    backward replay walks a few nearly sequential streams of memory.
-    """
-    width = np.maximum(qhi.astype(np.int64) - qlo + 1, 0)
-    order = width.T.ravel()
-    ends = np.cumsum(order)
-    off = np.ascontiguousarray((ends - order).reshape(width.shape[::-1]).T)
-    return off, int(ends[-1]) if ends.size else 0
+    """``(off, size)``: ragged Q-table offsets of the stored ranges, laid out velocity-major
+    (``topto.learners.qtable.ragged_offsets``: the backward replay walks a few nearly
+    sequential streams of memory)."""
+    return ragged_offsets(np.maximum(qhi.astype(np.int64) - qlo + 1, 0))
 
 
 @njit(cache=True)
@@ -331,34 +311,31 @@ def run_episodes(qlo, qhi, off, q, v, arg, feasible, sd, ds, params, patience, r
 
     Learning ends (``STATUS_CONVERGED``) after ``patience`` greedy successes in a row
     along the same path, or, when ``tolerance > 0``, once the best trajectory is within
-    ``tolerance`` of the bound −V(0, 0) (valid for γ = 1 and an optimistic start).
-    Returns an ``EV_*`` code: a chunk of episodes ended (``chunk_end``), the first
-    success happened (so that the caller can time it), or learning is over.
+    ``tolerance`` of the bound −V(0, 0) (valid for γ = 1 and an optimistic start);
+    ``STATUS_STALLED`` when the start state is dead. The record arrays (``ctrl`` …
+    ``times``) and the returned ``EV_*`` code are topto's episode API
+    (:mod:`topto.learners.episodes`), so ``Episodes.drive`` runs this kernel.
     """
     n = feasible.shape[0]
     alpha, gamma, eps0, tol = params[0], params[1], params[2], params[3]
     episode = ctrl[C_EPISODE]
     steps = ctrl[C_STEPS]
-    event = EV_CHUNK
     while True:
         if arg[0, 0] < 0:
             # Dead ends are certain (they follow from the grid alone), so a dead
             # start state means that no trajectory reaches the goal.
-            ctrl[C_STATUS] = STATUS_DEAD
+            ctrl[C_STATUS] = STATUS_STALLED
             event = EV_DONE
             break
         if tol > 0.0 and times[1] <= -float(v[0, 0]) * (1.0 + tol):
             ctrl[C_STATUS] = STATUS_CONVERGED
             event = EV_DONE
             break
-        if episode >= max_episodes:
-            ctrl[C_STATUS] = STATUS_CAP
-            event = EV_DONE
-            break
-        if episode >= chunk_end:
+        event = episode_gate(ctrl, episode, max_episodes, chunk_end)
+        if event != EV_NONE:
             break
         episode += 1
-        eps = 0.0 if ctrl[C_GREEDY] == 1 else eps0
+        eps = episode_epsilon(ctrl, eps0)
         # Forward: act ε-greedily until the goal or a dead end.
         i = 0
         j = 0
@@ -398,45 +375,12 @@ def run_episodes(qlo, qhi, off, q, v, arg, feasible, sd, ds, params, patience, r
                 arg[k, jk] = ba
         if not success:
             continue
-        total = 0.0
-        for c in range(n - 1):
-            total += 2.0 * ds / (sd[path[c]] + sd[path[c + 1]])
-        ctrl[C_SUCCESSES] += 1
-        h = ctrl[C_HIST]
-        if h < hist_ep.size:
-            hist_ep[h] = episode
-            hist_t[h] = total
-            ctrl[C_HIST] = h + 1
-        if total < times[1]:
-            times[1] = total
-            best[:] = path
-        first = ctrl[C_FIRST] < 0
-        if first:
-            ctrl[C_FIRST] = episode
-        if eps > 0.0:
-            ctrl[C_GREEDY] = 1                       # exploit next: has the greedy path settled?
-        else:
-            same = ctrl[C_HAVE_SAVED] == 1
-            if same:
-                for c in range(n):
-                    if saved[c] != path[c]:
-                        same = False
-                        break
-            if same:
-                ctrl[C_STREAK] += 1
-            else:
-                saved[:] = path
-                times[0] = total
-                ctrl[C_HAVE_SAVED] = 1
-                ctrl[C_STREAK] = 1
-            if ctrl[C_STREAK] >= patience:
-                ctrl[C_STATUS] = STATUS_CONVERGED
-                event = EV_DONE
-                break
-            if not same and eps0 > 0.0:
-                ctrl[C_GREEDY] = 0                   # a new greedy path: explore again
-        if first:
-            event = EV_FIRST_SUCCESS
+        # An exploring success makes the next episodes greedy; ``patience`` greedy
+        # successes in a row along one path converge; a new greedy path resumes
+        # exploration (if ε > 0).
+        event = record_success(ctrl, saved, best, path, hist_ep, hist_t, times, episode,
+                               path_time(path, sd, ds), eps > 0.0, patience, eps0 > 0.0)
+        if event != EV_NONE:
             break
     ctrl[C_EPISODE] = episode
     ctrl[C_STEPS] = steps
@@ -464,12 +408,9 @@ def warm_up() -> None:
         v = np.empty((n, m), np.float32)
         arg = np.empty((n - 1, m), np.int32)
         init_values(qlo, qhi, off, feasible, q, v, arg)
-        ctrl = np.zeros(C_SIZE, np.int64)
-        ctrl[C_FIRST] = -1
+        run = Episodes(n, 10)
         run_episodes(qlo, qhi, off, q, v, arg, feasible, sd, ds, np.array([1.0, 1.0, 0.1, 0.0]), 2,
-                     seed_state(0), ctrl, np.zeros(n, np.int32), np.zeros(n, np.int32),
-                     np.zeros(n, np.int32), np.zeros(4, np.int64), np.zeros(4),
-                     np.array([np.inf, np.inf]), 10, 10)
+                     seed_state(0), *run.arrays, 10, 10)
         newly = np.zeros((n, m), np.bool_)
         newly[1, 2] = True
         kill_states(qlo, qhi, off, newly, q, v, arg)

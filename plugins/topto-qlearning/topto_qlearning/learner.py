@@ -57,6 +57,7 @@ import numpy as np
 
 from topto.core.errors import ConfigError, LearningError
 from topto.learners.base import Learner, LearnResult, reachable_column
+from topto.learners.episodes import Episodes
 
 from . import _kernels as K
 
@@ -66,10 +67,6 @@ __all__ = ["DEFAULT_MAX_EPISODES", "QLearner", "QState"]
 #: the optimum on the cosine grid takes ~260 000 (topto's sarsa default, 200 000,
 #: would stop it short).
 DEFAULT_MAX_EPISODES = 1_000_000
-#: Episodes per kernel call between progress updates.
-CHUNK = 4096
-#: Most successful episodes kept in ``history``; ``successes`` counts them all.
-HISTORY = 1_000_000
 
 _INITS = {"optimistic": K.INIT_OPTIMISTIC, "zero": K.INIT_ZERO}
 _WARM = False
@@ -242,45 +239,17 @@ class QLearner(Learner):
 
             raise LearningError(f"q-learning: {unreachable_message(problem, reach)}")
         state = self._fresh_state(problem) if state is None else self._continued_state(problem, state)
-        ctrl = np.zeros(K.C_SIZE, np.int64)
-        ctrl[K.C_FIRST] = -1
-        saved = np.zeros(n, np.int32)
-        best = np.zeros(n, np.int32)
-        path = np.zeros(n, np.int32)
-        hist_ep = np.zeros(min(HISTORY, self.max_episodes), np.int64)
-        hist_t = np.zeros(hist_ep.size)
-        times = np.array([np.inf, np.inf])
+        run = Episodes(n, self.max_episodes)
         params = np.array([self.alpha, self.gamma, self.epsilon, self.tolerance])
-        first_s = None
-        while True:
-            chunk_end = min(int(ctrl[K.C_EPISODE]) + CHUNK, self.max_episodes)
-            ev = K.run_episodes(state.qlo, state.qhi, state.off, state.q, state.v, state.arg, feas,
-                                g.sd, g.ds, params, self.patience, state.rng, ctrl, saved, best, path,
-                                hist_ep, hist_t, times, self.max_episodes, chunk_end)
-            if ev == K.EV_FIRST_SUCCESS and first_s is None:
-                first_s = time.perf_counter() - t0
-            if progress is not None:
-                progress(int(ctrl[K.C_EPISODE]), self.max_episodes)
-            if ev == K.EV_DONE:
-                break
-        elapsed = time.perf_counter() - t0
-        code = int(ctrl[K.C_STATUS])
-        episodes = int(ctrl[K.C_EPISODE])
-        if not np.isfinite(times[1]):
-            why = ("every action from the start state led to a dead end" if code == K.STATUS_DEAD
-                   else f"episode cap {self.max_episodes} hit")
-            raise LearningError(f"q-learning found no successful episode in {episodes} episodes ({why}); "
-                                f"raise --episodes or check the problem with --learner dp")
-        if code == K.STATUS_DEAD:       # cannot happen after a success: dead ends are certain
+        run.drive(K.run_episodes, state.qlo, state.qhi, state.off, state.q, state.v, state.arg, feas,
+                  g.sd, g.ds, params, self.patience, state.rng, progress=progress, t0=t0)
+        ctrl = run.ctrl
+        if run.succeeded and ctrl[K.C_STATUS] == K.STATUS_STALLED:
+            # Cannot happen: dead ends are certain, so a dead start state rules out a success.
             raise LearningError("q-learning: the start state became a dead end after a success (internal error)")
-        status = "converged" if code == K.STATUS_CONVERGED else "episode-cap"
-        result_path = best.copy()
-        state.saved = result_path.copy()
-        first = int(ctrl[K.C_FIRST])
-        h = int(ctrl[K.C_HIST])
-        return LearnResult(
-            learner=self.name, path=result_path, T=float(times[1]), status=status,
-            episodes=episodes, learn_s=elapsed,
-            first_success_episode=first if first > 0 else None, first_success_s=first_s,
-            history=np.column_stack([hist_ep[:h].astype(float), hist_t[:h]]),
+        # The fastest successful episode (on convergence, the repeated greedy path).
+        return run.result(
+            self.name, pick="best",
+            reasons={"stalled": "every action from the start state led to a dead end",
+                     "episode-cap": f"episode cap {self.max_episodes} hit"},
             successes=int(ctrl[K.C_SUCCESSES]), state=state)
