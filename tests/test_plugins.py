@@ -97,7 +97,7 @@ def test_installed_example_plugin_is_discovered_end_to_end(monkeypatch, tmp_path
     # Disabled autoload keeps third-party plugins out.
     assert "greedy" not in Registry.from_entry_points(autoload=False).names("learner")
     monkeypatch.delenv(plugins.DISABLE_AUTOLOAD_ENV, raising=False)
-    monkeypatch.setattr(plugins, "_REGISTRY", None)
+    monkeypatch.setattr(plugins.registry, "_REGISTRY", None)
     import json
 
     listed = CliRunner().invoke(app, ["plugins", "--json"])
@@ -106,7 +106,7 @@ def test_installed_example_plugin_is_discovered_end_to_end(monkeypatch, tmp_path
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
     assert summary["learner"] == "greedy" and summary["step1"]["T"] > 0
-    monkeypatch.setattr(plugins, "_REGISTRY", None)
+    monkeypatch.setattr(plugins.registry, "_REGISTRY", None)
 
 
 def test_readme_registry_table_is_current():

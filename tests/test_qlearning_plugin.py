@@ -147,7 +147,7 @@ def test_plan_runs_through_the_entry_point(monkeypatch, tmp_path):
     from topto.app.cli import app
 
     monkeypatch.delenv(plugins.DISABLE_AUTOLOAD_ENV, raising=False)
-    monkeypatch.setattr(plugins, "_REGISTRY", None)
+    monkeypatch.setattr(plugins.registry, "_REGISTRY", None)
     try:
         assert plugins.get_registry().entry("learner", "q-learning").plugin == "q-learning"
         result = CliRunner().invoke(app, ["plan", "--learner", "q-learning", "--path", "line",
@@ -162,4 +162,4 @@ def test_plan_runs_through_the_entry_point(monkeypatch, tmp_path):
                                        "--out", str(tmp_path / "bad")])
         assert bad.exit_code == 2 and "alpha must be a number in (0, 1]" in bad.output
     finally:
-        monkeypatch.setattr(plugins, "_REGISTRY", None)
+        monkeypatch.setattr(plugins.registry, "_REGISTRY", None)
