@@ -163,3 +163,18 @@ def test_plan_runs_through_the_entry_point(monkeypatch, tmp_path):
         assert bad.exit_code == 2 and "alpha must be a number in (0, 1]" in bad.output
     finally:
         monkeypatch.setattr(plugins.registry, "_REGISTRY", None)
+
+
+def test_the_kernels_build_on_toptos_episode_api():
+    """No copy of topto's bookkeeping: the record layout, its helpers and njit are topto's."""
+    import inspect
+
+    from topto_qlearning import _kernels as K
+
+    from topto.learners import episodes
+
+    assert K.C_STATUS == episodes.C_STATUS and K.STATUS_STALLED == episodes.STATUS_STALLED
+    assert K.record_success is episodes.record_success and K.episode_gate is episodes.episode_gate
+    source = inspect.getsource(K)
+    assert "from topto.core.jit import njit" in source and "from numba import" not in source
+    assert "C_SIZE =" not in source and "def drive" not in source
