@@ -206,6 +206,10 @@ def _legacy(out: pathlib.Path, marker: str) -> None:
         file.unlink()
     for file in _checkpoints(out, LEGACY_FILES):
         file.write_bytes(pickle.dumps({"schema": 1, "topto_version": "0.1.0", "object": _Payload(marker)}))
+    for name in ("plan.json", "summary.json"):      # as that release wrote them
+        record = json.loads((out / name).read_text())
+        record["topto_version"] = "0.1.0"
+        (out / name).write_text(json.dumps(record))
 
 
 def _object_npz(out: pathlib.Path, marker: str) -> None:

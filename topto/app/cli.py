@@ -325,7 +325,10 @@ def report(run_dir: str = typer.Argument(..., help="A run directory of topto pla
     """Draw the figures of a run directory again (phase plane, torques, convergence, interactions)."""
     from topto.core.errors import first_line
     from topto.app.figures import draw_figures
+    from topto.runs.checkpoint import check_run_dir
 
+    if os.path.isdir(run_dir):
+        check_run_dir(run_dir)     # a run directory from elsewhere: refuse files that could run code
     try:
         files = draw_figures(run_dir)
     except (ValueError, KeyError, TypeError, IndexError, AttributeError) as exc:
