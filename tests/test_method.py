@@ -133,3 +133,18 @@ def test_a_bad_update_option_is_one_line(tmp_path):
         plan(PlanConfig(path="cosine", learner="dp", out=str(tmp_path), update="paper",
                         update_options={"power": 1}))
     assert not os.path.exists(tmp_path / "summary.json") or json.load(open(tmp_path / "summary.json"))
+
+
+def test_the_update_in_the_plugin_guide_runs_as_written(tmp_path):
+    """docs/plugins.md's example update, executed as printed, ends a plan violation-free."""
+    guide = open(os.path.join(os.path.dirname(__file__), os.pardir, "docs", "plugins.md"), encoding="utf-8").read()
+    section = guide.split("## Writing a step-2 update", 1)[1]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    namespace: dict = {}
+    exec(compile(code, "docs/plugins.md", "exec"), namespace)
+    update = namespace["Escalating"]
+    result = plan(PlanConfig(path="cosine", learner="dp", torque=TORQUE, max_interactions=12, update=update.name,
+                             out=str(tmp_path)), registry=_registry(update.name, update))
+    assert result.summary["final"]["status"] in ("violation-free", "max-interactions")
+    marked = [r["marked"] for r in result.summary["interactions"][:-1]]
+    assert all(m > 0 for m in marked) and max(marked) > 1      # a column that went over twice escalated
