@@ -145,7 +145,7 @@ def test_bad_limits_and_grids(tmp_path):
     (["--plant", "mujoco", "--plant-opt", "tracking=perfect"], "tracking must be one of closed-loop, ideal"),
     (["--plant-opt", "mismatch=none"], "'mismatch' is not a plant option: use --mismatch"),
     (["--mismatch", "defualt"], "unknown mismatch profile 'defualt'"),
-    (["--marking", "papr"], "unknown marking 'papr'"),
+    (["--marking", "papr"], "unknown update 'papr'"),
     (["--max-interactions", "0"], "max interactions must be an integer in [1, 100000]"),
     (["--plant-opt", "control_period=0.002"], "use --control-period"),
     (["--seed", "-1"], "seed must be an integer"),
