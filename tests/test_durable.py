@@ -135,7 +135,7 @@ def test_a_run_directory_with_runs_is_not_started_over(tmp_path, reference):
     (lambda out: open(os.path.join(out, "interactions", "001", LEARNED_FILE), "wb").write(b"PK junk"),
      "is not a topto checkpoint"),
     (lambda out: open(os.path.join(out, "step1.ckpt"), "wb").write(b"junk"),
-     r"written by topto 0\.1\.0, whose checkpoints \(step1\.ckpt\) can run any code when opened"),
+     rf"written by topto {re.escape(__version__)}, whose checkpoints \(step1\.ckpt\) can run any code when opened"),
     (lambda out: open(os.path.join(out, "interactions", "002", RUN_FILE), "wb").write(b"PK junk"),
      "cannot read the run"),
 ])

@@ -122,6 +122,8 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
             try:
                 outcome = method.run(earlier.step1, earlier.runs)
             except KeyboardInterrupt:
+                if not recorder.step1_saved:      # Ctrl-C while learning step 1: nothing to record yet
+                    raise
                 recorder.interrupted()
                 raise Interrupted(f"interrupted after {len(summary['interactions'])} complete run(s) on the "
                                   f"plant, kept in {out}; run it again with: topto plan --resume {out}") from None

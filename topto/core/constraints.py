@@ -44,7 +44,7 @@ SEGMENT_FRACTIONS = np.linspace(0.0, 1.0, 5)
 #: Most check points per segment of the adaptive refinement (see ``action_table``).
 MAX_FRACTIONS = 4097
 #: A segment's checks stop once this many doublings in a row changed none of its ranges.
-STABLE_DOUBLINGS = 2
+STABLE_DOUBLINGS = 3
 #: Relative margin by which kinematic limits are tightened in the grid's action
 #: ranges, so that what lies between two checked points stays inside the limits.
 LIMIT_MARGIN = 1e-6
