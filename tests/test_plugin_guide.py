@@ -37,6 +37,17 @@ def venv(tmp_path_factory):
     """A virtual environment over this interpreter's packages, with a ``topto`` command of its own."""
     root = tmp_path_factory.mktemp("guide") / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(root)], check=True)
+    if sys.prefix != sys.base_prefix:
+        # This interpreter is itself a venv: --system-site-packages gives the base
+        # interpreter's packages, not ours (topto among them). Add ours, .pth files included.
+        import sysconfig
+
+        ours = sysconfig.get_paths()["purelib"]
+        theirs = subprocess.run([str(root / "bin" / "python"), "-c",
+                                 "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                                check=True, capture_output=True, text=True).stdout.strip()
+        with open(os.path.join(theirs, "_outer_venv.pth"), "w") as f:
+            f.write(f"import site; site.addsitedir({ours!r})\n")
     bin_dir = root / "bin"
     # What installing topto gives: its console script, here running the venv's interpreter.
     (bin_dir / "topto").write_text(f"#!{bin_dir / 'python'}\nfrom topto.app.cli import main\nmain()\n")
