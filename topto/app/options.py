@@ -187,13 +187,13 @@ class PlanConfig:
                          help="Run a clean trajectory K more times; the loop ends only when all are clean.")
     #: A measured sample is over when it passes (1 − torque_margin) × the limit.
     torque_margin: float = option(0.0, kind="number", lo=0.0, hi=0.5, hi_open=True, label="torque margin",
-                                  shown="0", help="A sample is over when it passes (1 − margin) × the limit.")
+                                  help="A sample is over when it passes (1 − margin) × the limit.")
     #: Odd window of the running median of |τ| before comparing (1: none).
     torque_filter: int = option(1, kind="integer", lo=1, hi=101, odd=True, label="torque filter", shown="1: none",
                                 help="Odd window of a running median of |τ| before comparing with the limit.")
     #: The hard torque ceiling of every plant, × the torque limit: a run passing it is cut off.
     torque_trip: float = option(3.0, kind="number", lo=1.0, hi=100.0, unit="× the torque limit",
-                                label="torque trip", shown="3",
+                                label="torque trip",
                                 help="Hard torque ceiling of the plant, as a multiple of the torque limit, "
                                      "at which a run is cut off.")
     #: What a run cut off at the ceiling does: ``stop`` the loop, or ``mark`` the states reached and go on.
@@ -279,7 +279,7 @@ def canonical_fields(fields: dict, where: str = "") -> dict:
             if name in out and out[name] != value:
                 prefix = f"{where}: " if where else ""
                 raise ConfigError(f"{prefix}'{alias}' is the old name of '{name}': give one of them, "
-                                  f"got {alias} = {value!r} and {name} = {out[name]!r}")
+                                  f"got {alias} = {shown_value(value)} and {name} = {shown_value(out[name])}")
             out[name] = value
     return out
 
