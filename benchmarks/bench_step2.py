@@ -59,7 +59,8 @@ def torque_limits(robot_name: str, factor: float) -> list[float]:
 def references(robot_name: str, path_name: str, torque: list[float], seed: int) -> dict:
     """toppra's plan time and the oracle's T on the case's default grid."""
     from topto.baselines import run_baseline
-    from topto.app.plan import PlanConfig, load_path
+    from topto.app.plan import PlanConfig
+    from topto.app.wiring import load_path
     from topto.robots.limits import resolve_limits
     from topto.plugins import get_registry
     from topto.robots.robot import load_robot

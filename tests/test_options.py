@@ -132,7 +132,10 @@ def test_toml_values_are_checked_by_kind(tmp_path):
 
 
 def test_a_plan_json_of_topto_0_1_0_with_marking_is_read_as_update(tmp_path):
-    from topto.app.plan import PLAN_FILE, PLAN_SCHEMA, _plan_record, _refuse_another_run, resume_config
+    from topto.app.plan import resume_config
+    from topto.app.plan_record import PLAN_FILE, PLAN_SCHEMA
+    from topto.app.plan_record import plan_record as _plan_record
+    from topto.app.plan_record import refuse_another_run as _refuse_another_run
 
     run = tmp_path / "run"
     run.mkdir()
@@ -153,7 +156,7 @@ def test_a_plan_json_of_topto_0_1_0_with_marking_is_read_as_update(tmp_path):
 
 
 def test_plan_json_is_written_with_update(tmp_path):
-    from topto.app.plan import _plan_record
+    from topto.app.plan_record import plan_record as _plan_record
 
     record = _plan_record(str(tmp_path), PlanConfig(marking="paper"))["config"]
     assert record["update"] == "paper" and "marking" not in record

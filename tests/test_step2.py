@@ -198,7 +198,7 @@ def test_a_bad_marking_plugin_is_answered_and_the_run_kept(tmp_path):
     reg = _registry_with("register_markings", "bad", _BadMarking)
     from topto.core.errors import ConfigError
 
-    with pytest.raises(ConfigError, match=r"marking 'bad' returned a bool array of shape \(3, 3\)"):
+    with pytest.raises(ConfigError, match=r"update 'bad' returned a bool array of shape \(3, 3\)"):
         plan(PlanConfig(path="cosine", learner="dp", marking="bad", torque=LOOP_TORQUE["pinocchio"], out=str(tmp_path)),
              registry=reg)
     summary = json.load(open(tmp_path / "summary.json"))

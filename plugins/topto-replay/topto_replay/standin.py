@@ -25,7 +25,10 @@ __all__ = ["answer_pending"]
 
 def answer_pending(run_dir: str, plant: str = "mujoco", mismatch: str = "default", seed: int = 0) -> list[str]:
     """Write ``torques.csv`` for each pending run of ``run_dir`` from a simulated plant; return them."""
-    from topto.app.plan import _create, load_path, resume_config
+    from topto.app.plan import resume_config
+    from topto.app.wiring import load_path
+    from topto.plants.context import PlantContext
+    from topto.plants.mismatch import load_profile
     from topto.robots.limits import resolve_limits
     from topto.plugins import get_registry
     from topto.robots.robot import load_robot
@@ -52,9 +55,9 @@ def answer_pending(run_dir: str, plant: str = "mujoco", mismatch: str = "default
         if csv_text(trajectory_columns(trajectory.sample(config.control_period)), robot.joint_names) != sent:
             raise ConfigError(f"{folder}: timelaw.csv does not give trajectory.csv (edited by hand?)")
         k = int(os.path.basename(folder).split("-")[1])
-        with _create(registry.get("plant", plant), "plant", plant, registry, robot=robot,
-                     control_period=config.control_period, seed=seed + k, mismatch=mismatch,
-                     torque_limit=limits["torque"], velocity_limit=limits["velocity"]) as sim:
+        context = PlantContext(robot, config.control_period, seed + k, limits["torque"], limits["velocity"],
+                               limits["acceleration"], load_profile(mismatch))
+        with registry.get("plant", plant).from_context(context) as sim:
             m = sim.execute(trajectory)
         write_csv(log, [("t", m.t), ("tau", m.tau), ("q", m.q)], robot.joint_names)
         written.append(log)
