@@ -29,8 +29,8 @@ def main() -> None:
     ap.add_argument("--json", help="also write the figures to this file")
     args = ap.parse_args()
 
-    from topto.learners import _kernels
     from topto.app.plan import PlanConfig, plan
+    from topto.learners import _kernels
 
     t0 = time.perf_counter()
     _kernels.warm_up()

@@ -16,7 +16,6 @@ import statistics
 import time
 
 
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3, help="topto-sarsa/sarsa seeds per case")
@@ -27,13 +26,13 @@ def main() -> None:
 
     t0 = time.perf_counter()
     from topto.core.constraints import KinematicConstraints
+    from topto.core.problem import build_problem
     from topto.learners.dp import DPLearner
     from topto.learners.sarsa import SarsaLearner
     from topto.learners.topto_sarsa import ToptoSarsaLearner
     from topto.paths.cartesian import cosine, line
-    from topto.core.problem import build_problem
-    from topto.robots.robot import load_robot
     from topto.robots import PAPER_ACCELERATION
+    from topto.robots.robot import load_robot
 
     robot = load_robot("topto6")
     # Numba compile (or cache load), timed apart on a tiny problem.
@@ -79,7 +78,8 @@ def main() -> None:
             for r in case[learner]:
                 fs = f"{r['first_success_s']:8.3f}" if r["first_success_s"] is not None else f"{'-':>8}"
                 print(f"{name:8} {learner:12} {r['seed']:4d} {r['T']:8.4f} {r['T_over_dp']:8.4f} "
-                      f"{r['first_success_episode'] or '-':>7} {fs} {r['episodes']:8d} {r['learn_s']:8.3f} {r['status']}")
+                      f"{r['first_success_episode'] or '-':>7} {fs} {r['episodes']:8d} "
+                      f"{r['learn_s']:8.3f} {r['status']}")
     print()
     for name, case in results["cases"].items():
         ts = case["topto-sarsa"]

@@ -58,11 +58,11 @@ def torque_limits(robot_name: str, factor: float) -> list[float]:
 
 def references(robot_name: str, path_name: str, torque: list[float], seed: int) -> dict:
     """toppra's plan time and the oracle's T on the case's default grid."""
-    from topto.baselines import run_baseline
     from topto.app.plan import PlanConfig
     from topto.app.wiring import load_path
-    from topto.robots.limits import resolve_limits
+    from topto.baselines import run_baseline
     from topto.plugins import get_registry
+    from topto.robots.limits import resolve_limits
     from topto.robots.robot import load_robot
 
     registry = get_registry()
@@ -80,8 +80,8 @@ def references(robot_name: str, path_name: str, torque: list[float], seed: int) 
 
 
 def run_case(robot_name, path_name, torque, learner, marking, seed, max_interactions, ref) -> dict:
-    from topto.core.errors import ToptoError
     from topto.app.plan import PlanConfig, plan
+    from topto.core.errors import ToptoError
 
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()

@@ -34,8 +34,8 @@ def main() -> None:
     ap.add_argument("--no-dask", action="store_true", help="skip the Dask LocalCluster run")
     args = ap.parse_args()
 
-    from topto.learners import _kernels
     from topto.app.sweep import figures_by_case, load_sweep, run_sweep
+    from topto.learners import _kernels
 
     _kernels.warm_up()                       # the numba cache is on disk before any worker starts
     with tempfile.TemporaryDirectory() as tmp:

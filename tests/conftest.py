@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from topto.core.constraints import KinematicConstraints
-from topto.paths.spline import SplinePath
 from topto.core.problem import build_problem
+from topto.paths.spline import SplinePath
 from topto.robots import PAPER_ACCELERATION
 
 

@@ -89,7 +89,8 @@ CASES = [
     (["--robot", "FILE:text.urdf"], ["malformed XML"]),
     (["--robot", "FILE:fixed.urdf"], ["the URDF has no actuated joints"]),
     (["--robot", "FILE:continuous.urdf", "--acc-limit", "1"], ["only revolute/prismatic joints"]),
-    (["--robot", "FILE:negative-mass.urdf", "--acc-limit", "1"], ["child link of joint j1", "has mass -1 kg", "cannot be negative"]),
+    (["--robot", "FILE:negative-mass.urdf", "--acc-limit", "1"],
+     ["child link of joint j1", "has mass -1 kg", "cannot be negative"]),
     (["--robot", "FILE:inverted.urdf", "--acc-limit", "1"], ["joint j1 has its lower position limit 2 above"]),
     (["--robot", "FILE:no-axis.urdf", "--acc-limit", "1"], ["joint j1 moves nothing"]),
     (["--robot", "FILE:package.urdf"], ["cannot resolve package://nowhere/"]),
@@ -209,7 +210,8 @@ def test_a_plugin_that_fails_to_import_is_listed_and_the_others_load(broken_plug
     assert proc.returncode == 0, proc.stderr
     rows = {r["name"]: r for r in json.loads(proc.stdout)}
     assert "ModuleNotFoundError: No module named 'topto_no_such_backend_module'" in rows["missing-dep"]["error"]
-    assert rows["bad-syntax"]["error"].startswith("SyntaxError: ") and "topto_bad_syntax.py" in rows["bad-syntax"]["error"]
+    error = rows["bad-syntax"]["error"]
+    assert error.startswith("SyntaxError: ") and "topto_bad_syntax.py" in error
     assert rows["lazy"]["error"] is None and rows["lazy"]["registers"] == {"learner": ["lazy-learner"]}
     assert rows["topto"]["error"] is None and "dp" in rows["topto"]["registers"]["learner"]
     table = topto("plugins", pythonpath=broken_plugins)
@@ -234,7 +236,7 @@ def kinked_path(tmp_path_factory):
     grid's first ṡ row, so no trajectory passes that column."""
     s = np.unique(np.r_[np.linspace(0, 1, 41), np.linspace(0.45, 0.55, 41)])
     q1 = 0.1 * s + 0.3 * np.tanh((s - 0.5) / 0.01)
-    rows = [f"{a:.6f},{b:.6f},0,0.5,0,0.5,0" for a, b in zip(s, q1)]
+    rows = [f"{a:.6f},{b:.6f},0,0.5,0,0.5,0" for a, b in zip(s, q1, strict=False)]
     target = tmp_path_factory.mktemp("kink") / "kink.csv"
     target.write_text("s,joint1,joint2,joint3,joint4,joint5,joint6\n" + "\n".join(rows) + "\n")
     return target
@@ -279,7 +281,7 @@ def test_a_bad_torque_log_is_one_line_on_resume(tmp_path, what, rows, fragment):
         times = np.array([{"END": t[-1], "END-": t[-2]}.get(r, r) for r in rows], dtype=float)
         tau = np.ones(times.size)
     header = "t," + ",".join(f"tau_joint{k}" for k in range(1, 7))
-    body = "".join(f"{ti}" + f",{v}" * 6 + "\n" for ti, v in zip(times, tau))
+    body = "".join(f"{ti}" + f",{v}" * 6 + "\n" for ti, v in zip(times, tau, strict=False))
     (folder / "torques.csv").write_text(header + "\n" + body)
     proc = topto("plan", "--resume", str(run))
     _one_line_error(proc, ["run 0 on plant 'replay' failed", "torques.csv", fragment])
@@ -323,8 +325,8 @@ def test_a_hand_edited_plan_json_is_one_line_on_resume(tmp_path, config, fragmen
 
 
 def test_a_plan_json_grid_that_is_not_a_list_is_one_line(tmp_path):
-    from topto.core.errors import ConfigError
     from topto.app.plan import resume_config
+    from topto.core.errors import ConfigError
 
     with pytest.raises(ConfigError, match="'grid' must be two integers"):
         resume_config(_plan_json(tmp_path / "run", {"grid": 5}))

@@ -10,8 +10,8 @@ import pytest
 from topto.baselines import TorqueConstraints, run_baseline
 from topto.baselines.model import model_peaks
 from topto.core.errors import ConfigError
-from topto.robots.limits import resolve_limits
 from topto.core.safety import check_before_execution
+from topto.robots.limits import resolve_limits
 
 pytest.importorskip("toppra", reason="the toppra package is not installed")
 

@@ -18,9 +18,9 @@ import pytest
 
 can = pytest.importorskip("can", reason="python-can is not installed")
 
-from topto.plants.can import cia402 as C  # noqa: E402
-from topto.core.errors import ConfigError, PlantError  # noqa: E402
 from topto.app.plan import PlanConfig, plan  # noqa: E402
+from topto.core.errors import ConfigError, PlantError  # noqa: E402
+from topto.plants.can import cia402 as C  # noqa: E402
 from topto.plants.can.plant import CanServoPlant  # noqa: E402
 from topto.testing import demo_trajectory  # noqa: E402
 
@@ -217,7 +217,8 @@ def test_faults_in_a_run_keep_the_samples_before_them(robot, line_path, tmp_path
 def test_a_node_that_never_enables_stops_the_loop_and_loses_no_run(tmp_path):
     """Node 3 enables for run 0 and not for run 1: run 0 stays recorded."""
     proc = subprocess.run([sys.executable, "-m", "topto.app.cli", "plan", "--plant", "can-servo", "--path", "line",
-                           "--learner", "dp", "--out", str(tmp_path), "--plant-opt", 'sim_faults=["no-enable:node=3,after=1"]'],
+                           "--learner", "dp", "--out", str(tmp_path),
+                           "--plant-opt", 'sim_faults=["no-enable:node=3,after=1"]'],
                           capture_output=True, text=True)
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("topto:")]
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr
@@ -308,10 +309,10 @@ def test_a_drive_dropping_out_without_emcy_is_seen_in_its_statusword(robot):
 
 
 def test_a_tripped_drive_is_not_reset_without_consent(robot, line_path):
-    from topto.learners.dp import DPLearner
-    from topto.core.problem import build_problem
-
     from conftest import paper_constraints
+
+    from topto.core.problem import build_problem
+    from topto.learners.dp import DPLearner
 
     problem = build_problem(paper_constraints(robot, line_path), 350, 500)
     trajectory = DPLearner().learn(problem).trajectory(problem, line_path)

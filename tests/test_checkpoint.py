@@ -31,8 +31,16 @@ from topto.learners.dp import DPLearner
 from topto.learners.sarsa import SarsaLearner
 from topto.learners.topto_sarsa import ToptoSarsaLearner
 from topto.learners.topto_sarsa_plus import ToptoSarsaPlusLearner
-from topto.runs.checkpoint import (LEARNED_FILE, LEGACY_FILES, STATE_FILE, STEP1_FILE, check_run_dir,
-                                   load_learned, save_learned, save_state)
+from topto.runs.checkpoint import (
+    LEARNED_FILE,
+    LEGACY_FILES,
+    STATE_FILE,
+    STEP1_FILE,
+    check_run_dir,
+    load_learned,
+    save_learned,
+    save_state,
+)
 from topto_greedy.learner import GreedyLearner
 from topto_qlearning.learner import QLearner
 

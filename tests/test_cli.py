@@ -113,8 +113,9 @@ def test_bad_path_files(tmp_path):
 
 def test_unreachable_path(tmp_path):
     # A topto6 scaled to 40% cannot reach the paper's line.
-    from topto.robots import bundled_urdf
     import re
+
+    from topto.robots import bundled_urdf
 
     text = open(bundled_urdf("topto6.urdf")).read()
     small = re.sub(r'(<joint[^>]*>\s*<parent[^>]*/>\s*<child[^>]*/>\s*<origin xyz=")([^"]+)"',
@@ -184,9 +185,9 @@ def test_an_over_limit_trajectory_is_never_sent_to_the_plant(tmp_path):
     import types
 
     from topto import hookimpl
-    from topto.learners.base import Learner, LearnResult
     from topto.app.plan import PlanConfig, plan
     from topto.core.safety import SafetyError
+    from topto.learners.base import Learner, LearnResult
     from topto.plants.base import Plant
     from topto.plugins import Registry
 
@@ -215,7 +216,8 @@ def test_an_over_limit_trajectory_is_never_sent_to_the_plant(tmp_path):
     plugin.register_plants = hookimpl(lambda register: register("recording", RecordingPlant))
     reg = Registry.from_entry_points(autoload=False)
     reg.add_plugin(plugin, "unsafe-test")
-    with pytest.raises(SafetyError, match=r"not sent to the plant: joint\d (velocity|acceleration) .* at t = .* s is outside its limit"):
+    refused = r"not sent to the plant: joint\d (velocity|acceleration) .* at t = .* s is outside its limit"
+    with pytest.raises(SafetyError, match=refused):
         plan(PlanConfig(learner="reckless", plant="recording", grid=(60, 40), out=str(tmp_path / "r")),
              registry=reg)
     assert executed == []

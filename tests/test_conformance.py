@@ -8,8 +8,8 @@ import pytest
 from topto.core.errors import BackendMissingError
 from topto.plants.context import PlantContext
 from topto.plants.mismatch import load_profile
-from topto.robots.limits import resolve_limits
 from topto.plugins import Registry
+from topto.robots.limits import resolve_limits
 from topto.testing import check_learner, check_path, check_plant, demo_trajectory
 
 REGISTRY = Registry.from_entry_points(autoload=True)
@@ -55,8 +55,8 @@ def test_path_conformance(name, robot, joint_file):
 
 def _answer_replay(run_dir, robot, trajectory, limits):
     """Stand in for the person at the robot: run 0's log, measured on the nominal model."""
-    from topto.plants.pinocchio_plant import PinocchioPlant
     from topto.core.files import write_csv
+    from topto.plants.pinocchio_plant import PinocchioPlant
 
     folder = run_dir / "replay" / "run-000"
     folder.mkdir(parents=True)
@@ -86,8 +86,8 @@ def test_plant_conformance(name, robot, tmp_path):
 
 def test_demo_trajectory_is_safe_for_every_robot():
     """What check_plant sends by default passes topto's own safety gate."""
-    from topto.robots.robot import load_robot
     from topto.core.safety import check_before_execution
+    from topto.robots.robot import load_robot
 
     for name in REGISTRY.names("robot"):
         arm = load_robot(name, REGISTRY)

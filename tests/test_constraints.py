@@ -9,9 +9,8 @@ from topto.core.constraints import LIMIT_MARGIN, KinematicConstraints
 from topto.core.errors import ConfigError
 from topto.learners.dp import DPLearner
 from topto.learners.topto_sarsa import ToptoSarsaLearner
-from topto.runs.summary import kinematic_peaks
 from topto.robots import PAPER_ACCELERATION
-
+from topto.runs.summary import kinematic_peaks
 
 DENSE = np.linspace(0.0, 1.0, 257)
 
@@ -128,8 +127,8 @@ def test_limits_hold_on_coarse_and_tall_grids(case, grid, request, robot):
 @pytest.mark.parametrize("grid", [(50, 500), (100, 500), (350, 500)])
 def test_limits_hold_on_a_zigzag_joint_spline(grid, robot):
     """A quintic spline through sharp joint-space corners varies fast between knots."""
-    from topto.paths.spline import SplinePath
     from topto.core.problem import build_problem
+    from topto.paths.spline import SplinePath
 
     rng = np.random.default_rng(4)
     s = np.linspace(0, 1, 20)

@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 
 from topto import __version__
-from topto.runs.checkpoint import LEARNED_FILE, RUN_FILE, STATE_FILE, STEP1_FILE, committed_folders
-from topto.core.errors import ConfigError
 from topto.app.plan import PlanConfig, plan, resume_config
+from topto.core.errors import ConfigError
+from topto.runs.checkpoint import LEARNED_FILE, RUN_FILE, STATE_FILE, STEP1_FILE, committed_folders
 
 # cosine, friction only, 100×120: 33 runs to a violation-free, verified trajectory in ~2 s.
 # topto-sarsa (the paper's) keeps the largest learner state to commit; marking as the paper does.

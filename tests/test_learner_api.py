@@ -18,8 +18,15 @@ from topto.learners import episodes as E
 from topto.learners import qtable
 from topto.learners.base import Learner
 from topto.learners.dp import DPLearner
-from topto.learners.episodes import (C_EPISODE, EV_NONE, Episodes, episode_epsilon, episode_gate,
-                                     path_time, record_success)
+from topto.learners.episodes import (
+    C_EPISODE,
+    EV_NONE,
+    Episodes,
+    episode_epsilon,
+    episode_gate,
+    path_time,
+    record_success,
+)
 from topto.learners.qtable import B_FEAS, B_HEAD, B_HI, B_LO
 from topto.learners.rng import randint, seed_state, uniform
 
@@ -127,7 +134,7 @@ def test_a_learner_written_on_the_api_learns_the_grid_optimum(small_problem, eps
     assert r.T == pytest.approx(dp.T, rel=1e-12)
     assert r.T == pytest.approx(path_time(r.path, small_problem.grid.sd, small_problem.grid.ds), rel=0)
     # The record is what the driver reports.
-    assert calls[-1] == (r.episodes, 200_000) and all(a <= b for (a, _), (b, _) in zip(calls, calls[1:]))
+    assert calls[-1] == (r.episodes, 200_000) and all(a <= b for (a, _), (b, _) in zip(calls, calls[1:], strict=False))
     assert r.successes == len(r.history) and r.history[0, 0] == r.first_success_episode
     assert np.all(np.diff(r.history[:, 0]) > 0) and r.history[:, 1].min() == r.T
     assert r.first_success_s is not None and r.learn_s >= r.first_success_s
@@ -168,7 +175,7 @@ def test_block_layout_helpers_agree_with_q_values(small_problem):
     qtable.set_feasible(offsets, blk, small_problem.feasible)
     assert np.array_equal(blk[offsets + B_FEAS] == 1.0, small_problem.feasible[:-1])
     rng = np.random.default_rng(0)
-    for i, j in zip(rng.integers(0, lo.shape[0], 50), rng.integers(0, lo.shape[1], 50)):
+    for i, j in zip(rng.integers(0, lo.shape[0], 50), rng.integers(0, lo.shape[1], 50), strict=False):
         values = rng.normal(size=width[i, j])        # Q(lo … hi), increasing j'
         for k, jp in enumerate(range(lo[i, j], hi[i, j] + 1)):
             blk[offsets[i, j] + B_HEAD + hi[i, j] - jp] = values[k]

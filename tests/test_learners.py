@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from topto.core.errors import LearningError
+from topto.core.problem import build_problem
 from topto.learners.dp import DPLearner
 from topto.learners.sarsa import SarsaLearner
 from topto.learners.topto_sarsa import ToptoSarsaLearner
-from topto.core.problem import build_problem
 
 
 def _brute_force(problem):
@@ -23,7 +23,7 @@ def _brute_force(problem):
         ok = all(lo[i, seq[i]] <= seq[i + 1] <= hi[i, seq[i]] and feas[i + 1, seq[i + 1]]
                  for i in range(g.n - 1))
         if ok:
-            t = sum(2 * g.ds / (g.sd[a] + g.sd[b]) for a, b in zip(seq, seq[1:]))
+            t = sum(2 * g.ds / (g.sd[a] + g.sd[b]) for a, b in zip(seq, seq[1:], strict=False))
             best = min(best, t)
     return best
 

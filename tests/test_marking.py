@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from topto.app.plan import PlanConfig, plan
 from topto.core.errors import ConfigError
+from topto.core.measurement import Measurement
 from topto.learners.dp import DPLearner
 from topto.updates.marking import ColumnMarking, PaperMarking, ScaledMarking, TransitionMarking
 from topto.updates.violations import find_violations
-from topto.core.measurement import Measurement
-from topto.app.plan import PlanConfig, plan
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def test_paper_column_and_scaled_mark_the_state_the_column_above_and_the_excess(
     paper = PaperMarking().mark(line_problem, path, v)
     column = ColumnMarking().mark(line_problem, path, v)
     scaled = ScaledMarking().mark(line_problem, path, v)
-    assert list(zip(*np.nonzero(paper))) == [(100, j)]
+    assert list(zip(*np.nonzero(paper), strict=False)) == [(100, j)]
     assert np.array_equal(np.flatnonzero(column[100]), np.arange(j, line_problem.grid.m))
     assert not column[np.arange(line_problem.grid.n) != 100].any()
     # 1.21× over: the column is capped at ṡ/√1.21 = ṡ/1.1.
@@ -54,7 +54,7 @@ def test_transition_marks_an_accelerating_segments_end_and_a_braking_segments_st
         tau[np.flatnonzero(traj.segment_at(t) == segment)[0], 1] = 11.0
     v = find_violations(traj, Measurement(t=t, q=np.zeros((t.size, 6)), tau=tau), np.full(6, 10.0))
     marks = TransitionMarking().mark(line_problem, path, v)
-    assert sorted(zip(*np.nonzero(marks))) == sorted([(up + 1, path[up + 1]), (down, path[down])])
+    assert sorted(zip(*np.nonzero(marks), strict=False)) == sorted([(up + 1, path[up + 1]), (down, path[down])])
 
 
 def test_a_bad_scaled_power_is_refused():

@@ -10,10 +10,10 @@ import types
 import numpy as np
 import pytest
 
-from topto.core.errors import ToptoError
-from topto.app.plan import PlanConfig, plan
-from topto.plants.pinocchio_plant import PinocchioPlant
 from topto import hookimpl
+from topto.app.plan import PlanConfig, plan
+from topto.core.errors import ToptoError
+from topto.plants.pinocchio_plant import PinocchioPlant
 from topto.plugins import Registry
 
 hypothesis = pytest.importorskip("hypothesis")

@@ -193,9 +193,9 @@ def test_iiwa_and_panda_agree_across_backends():
     """Other URDFs: meshes, URDF damping (zeroed), locked fingers and mimic joints.
 
     The three backends, ideal tracking, under ``none`` and ``default``: within 1e-6 of each limit."""
+    from topto.core.trajectory import Trajectory
     from topto.paths.spline import SplinePath
     from topto.robots.robot import load_robot
-    from topto.core.trajectory import Trajectory
 
     for name in ("iiwa", "panda"):
         arm = load_robot(name)
@@ -251,9 +251,9 @@ BRANCHED_URDF = """<?xml version="1.0"?>
 def test_branched_prismatic_arm_agrees_across_backends(tmp_path):
     """Joint permutation, a prismatic joint starting at its lower limit (no limit constraint
     may act in either simulator), and a URDF with a <transmission>."""
+    from topto.core.trajectory import Trajectory
     from topto.paths.spline import SplinePath
     from topto.robots.robot import load_robot
-    from topto.core.trajectory import Trajectory
 
     urdf = tmp_path / "branched.urdf"
     urdf.write_text(BRANCHED_URDF)

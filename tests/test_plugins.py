@@ -195,7 +195,8 @@ def test_every_plugin_the_readme_installs_is_discovered_by_topto_plugins():
             dist = md.distribution(folder)
         except md.PackageNotFoundError:
             if os.environ.get("CI", "").lower() == "true":
-                raise AssertionError(f"{folder} is not installed, though the README's test command installs it")
+                raise AssertionError(f"{folder} is not installed, though the README's test command "
+                                     f"installs it") from None
             pytest.skip(f"{folder} is not installed (pip install -e plugins/{folder})")
         names = [ep.name for ep in dist.entry_points if ep.group == "topto"]
         assert names, folder

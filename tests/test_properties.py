@@ -14,8 +14,8 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from topto.core.errors import ToptoError  # noqa: E402
-from topto.paths.spline import SplinePath  # noqa: E402
 from topto.core.trajectory import Trajectory  # noqa: E402
+from topto.paths.spline import SplinePath  # noqa: E402
 
 # derandomize: the same examples on every run (CI must not find a new failure by chance).
 SETTINGS = settings(max_examples=60, deadline=None, derandomize=True,

@@ -14,11 +14,10 @@ from typer.testing import CliRunner
 pytest.importorskip("topto_qlearning", reason="plugins/topto-qlearning is not installed "
                                               "(pip install -e plugins/topto-qlearning)")
 
-from topto_qlearning.learner import QLearner, QState
-
 from topto.core.errors import ConfigError, LearningError
-from topto.learners.dp import DPLearner
 from topto.core.problem import build_problem
+from topto.learners.dp import DPLearner
+from topto_qlearning.learner import QLearner, QState
 
 
 def _check_path(problem, result):
@@ -169,9 +168,8 @@ def test_the_kernels_build_on_toptos_episode_api():
     """No copy of topto's bookkeeping: the record layout, its helpers and njit are topto's."""
     import inspect
 
-    from topto_qlearning import _kernels as K
-
     from topto.learners import episodes
+    from topto_qlearning import _kernels as K
 
     assert K.C_STATUS == episodes.C_STATUS and K.STATUS_STALLED == episodes.STATUS_STALLED
     assert K.record_success is episodes.record_success and K.episode_gate is episodes.episode_gate

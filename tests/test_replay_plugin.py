@@ -16,9 +16,8 @@ import pytest
 
 pytest.importorskip("topto_replay", reason="the replay plugin is not installed (pip install -e plugins/topto-replay)")
 
-from topto_replay.log import read_torque_log  # noqa: E402
-
 from topto.core.errors import MeasurementPending, PlantError, ToptoError  # noqa: E402
+from topto_replay.log import read_torque_log  # noqa: E402
 
 
 def topto(*args):
@@ -140,10 +139,9 @@ def test_samples_before_the_start_and_after_the_end_are_left_out(tmp_path):
 
 def test_a_log_of_another_trajectory_is_refused(robot, tmp_path):
     """Logged positions far from the reference: the log does not belong to this trajectory."""
-    from topto_replay.plant import ReplayPlant
-
     from topto.core.files import write_csv
     from topto.testing import demo_trajectory
+    from topto_replay.plant import ReplayPlant
 
     trajectory = demo_trajectory(robot)
     plant = ReplayPlant(robot, exchange_dir=str(tmp_path))

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from topto.core.errors import RobotError, UnknownNameError
-from topto.robots.robot import Robot, load_robot
 from topto.robots import PAPER_TORQUE, bundled_urdf, resolve_package_uris
+from topto.robots.robot import Robot, load_robot
 
 
 def test_topto6_is_a_six_axis_arm(robot):
@@ -83,9 +83,9 @@ def test_torque_limits_bind_at_step1_on_the_paper_paths(case, request, robot):
 
 
 def test_plant_torque_includes_the_drives_armature(robot):
-    from topto.plants.pinocchio_plant import PinocchioPlant
-    from topto.paths.spline import SplinePath
     from topto.core.trajectory import Trajectory
+    from topto.paths.spline import SplinePath
+    from topto.plants.pinocchio_plant import PinocchioPlant
 
     s = np.linspace(0, 1, 11)
     q0 = np.array([0.1, 0.3, 0.9, 0.0, 0.37, -0.1])

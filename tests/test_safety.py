@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from topto.robots.limits import resolve_limits
 from topto.core.safety import SafetyError, check_before_execution
+from topto.robots.limits import resolve_limits
 from topto.testing import demo_trajectory
 
 KINDS = ("position", "velocity", "acceleration")

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 
 from topto import hookimpl
-from topto.core.errors import ConfigError, PlantError
-from topto.updates.marking import PaperMarking
-from topto.updates.violations import find_violations
-from topto.core.measurement import Measurement
 from topto.app.plan import PlanConfig, plan
+from topto.core.errors import ConfigError, PlantError
+from topto.core.measurement import Measurement
+from topto.learners.dp import DPLearner
 from topto.plants.base import Plant
 from topto.plugins import Registry
-from topto.learners.dp import DPLearner
+from topto.updates.marking import PaperMarking
+from topto.updates.violations import find_violations
 
 
 # Marking ------------------------------------------------------------------------------
@@ -40,7 +40,7 @@ def test_marking_maps_samples_to_the_states_of_their_segments(line_problem, line
         hit = [i for i in chosen if np.any((t >= knots[i]) & (t < knots[i + 1]))]
         assert v.count == len(hit) and list(v.segments) == hit
         marks = PaperMarking().mark(line_problem, result.path, v)
-        assert sorted(zip(*np.nonzero(marks))) == [(i, result.path[i]) for i in hit]
+        assert sorted(zip(*np.nonzero(marks), strict=False)) == [(i, result.path[i]) for i in hit]
 
 
 def test_a_violation_in_the_first_segment_marks_its_end_state(line_problem, line_path):
@@ -49,7 +49,7 @@ def test_a_violation_in_the_first_segment_marks_its_end_state(line_problem, line
     t = np.array([0.0, traj.duration])
     m = Measurement(t=t, q=np.zeros((2, 6)), tau=np.array([[0, 0, 11.0, 0, 0, 0], [0] * 6]))
     marks = PaperMarking().mark(line_problem, result.path, find_violations(traj, m, np.full(6, 10.0)))
-    assert list(zip(*np.nonzero(marks))) == [(1, result.path[1])]      # (0, 0) cannot be excluded
+    assert list(zip(*np.nonzero(marks), strict=False)) == [(1, result.path[1])]      # (0, 0) cannot be excluded
 
 
 # The loop on the real plants ---------------------------------------------------------------
@@ -93,7 +93,7 @@ def test_loop_ends_with_no_violation(loops, plant, path):
     assert np.all(np.abs(tau) <= np.array(summary["limits"]["torque"]))
     # Each relearn avoided every state marked before it, and T never got shorter.
     times = [r["T"] for r in summary["interactions"]]
-    assert all(b >= a - 1e-12 for a, b in zip(times, times[1:]))
+    assert all(b >= a - 1e-12 for a, b in zip(times, times[1:], strict=False))
     assert not np.any(result.problem.marked & result.problem.feasible)
     assert summary["final"]["T"] >= summary["step1"]["T"]
 
@@ -129,7 +129,8 @@ def test_the_relearn_starts_from_the_saved_state(tmp_path):
 def test_seeded_loops_repeat(tmp_path):
     a = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path / "a"), max_interactions=5))
     b = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path / "b"), max_interactions=5))
-    strip = lambda s: [{k: v for k, v in r.items() if not k.endswith("_s")} for r in s["interactions"]]
+    def strip(s):
+        return [{k: v for k, v in r.items() if not k.endswith("_s")} for r in s["interactions"]]
     assert strip(a.summary) == strip(b.summary)
 
 
@@ -235,9 +236,9 @@ def test_a_verification_run_over_a_limit_sends_the_loop_back_to_marking(tmp_path
 
 
 def test_a_median_filter_ignores_a_single_sample_spike_and_keeps_a_real_excursion(line_problem, line_path):
+    from topto.core.measurement import Measurement
     from topto.learners.dp import DPLearner
     from topto.updates.violations import find_violations
-    from topto.core.measurement import Measurement
 
     trajectory = DPLearner().learn(line_problem).trajectory(line_problem, line_path)
     t = np.arange(0, trajectory.duration, 1e-3)

@@ -15,10 +15,10 @@ import pytest
 from typer.testing import CliRunner
 
 from topto.app.cli import app
-from topto.core.errors import ConfigError
 from topto.app.plan import PlanConfig, plan
 from topto.app.sweep import figures_by_case as _table
 from topto.app.sweep import load_sweep, run_sweep
+from topto.core.errors import ConfigError
 
 SWEEP = """
 [axes]
@@ -93,7 +93,8 @@ def test_a_failing_case_is_recorded_and_the_others_run(tmp_path):
 
 def test_a_sweep_killed_mid_way_resumes_keeping_the_finished_cases(sequential, sweep_file, tmp_path):
     out = str(tmp_path / "out")
-    proc = subprocess.Popen([sys.executable, "-m", "topto.app.cli", "sweep", sweep_file, "--out", out, "--workers", "1"],
+    proc = subprocess.Popen([sys.executable, "-m", "topto.app.cli", "sweep", sweep_file, "--out", out,
+                             "--workers", "1"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     cases = os.path.join(out, "cases")
     end = time.monotonic() + 120

@@ -7,14 +7,23 @@ import itertools
 import numpy as np
 import pytest
 
+from topto.core.measurement import Measurement
 from topto.learners.base import Learner, LearnResult
 from topto.learners.dp import DPLearner
-from topto.core.measurement import Measurement
 from topto.paths.spline import SplinePath
 from topto.plants.base import SimulatedPlant
 from topto.plants.pinocchio_plant import PinocchioPlant
-from topto.testing import (ContractError, LearnerContract, PathContract, PlantContract, check_learner,
-                           check_path, check_plant, demo_trajectory, small_problem)
+from topto.testing import (
+    ContractError,
+    LearnerContract,
+    PathContract,
+    PlantContract,
+    check_learner,
+    check_path,
+    check_plant,
+    demo_trajectory,
+    small_problem,
+)
 
 
 class FakeBrokenPlant(SimulatedPlant):

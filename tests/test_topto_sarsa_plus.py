@@ -8,9 +8,9 @@ import pytest
 
 from topto.core.constraints import KinematicConstraints
 from topto.core.errors import ConfigError, LearningError
+from topto.core.problem import build_problem
 from topto.learners.dp import DPLearner
 from topto.learners.topto_sarsa_plus import ToptoSarsaPlusLearner
-from topto.core.problem import build_problem
 
 hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402

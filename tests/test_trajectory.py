@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from topto.paths.spline import SplinePath
 from topto.core.trajectory import Trajectory
+from topto.paths.spline import SplinePath
 
 
 @pytest.fixture

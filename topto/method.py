@@ -21,9 +21,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 from topto.core.errors import ConfigError, LearningError, MeasurementPending, PlantError, ToptoError, first_line
+from topto.core.path import Path
 from topto.core.problem import PhaseProblem, build_problem
 from topto.core.safety import SafetyError
-from topto.core.path import Path
 from topto.learners.base import Learner, LearnResult
 from topto.plants.base import Plant
 from topto.updates.base import Run, Update

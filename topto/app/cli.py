@@ -94,8 +94,8 @@ def plan(**given):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from topto.app.config import load_config
-    from topto.app.plan import resume_config
     from topto.app.plan import plan as run_plan
+    from topto.app.plan import resume_config
 
     config_file, as_json, figures, resume = (given.pop(k) for k in PLAN_COMMAND_OPTIONS)
     if config_file is not None and not config_file.strip():
@@ -174,14 +174,16 @@ def print_summary(summary: dict, run_dir: str) -> None:
     head.add_row("step 1: episodes", f"{s1['episodes']}")
     head.add_row("step 1: learning time", f"{s1['learn_s']:.3f} s")
     if s1["first_success_episode"] is not None:
-        head.add_row("step 1: first success", f"episode {s1['first_success_episode']} after {s1['first_success_s']:.3f} s")
+        head.add_row("step 1: first success",
+                     f"episode {s1['first_success_episode']} after {s1['first_success_s']:.3f} s")
     if s1.get("stall_resets"):
         head.add_row("start-state stall resets", str(s1["stall_resets"]))
     if runs:
         head.add_row("step 1: samples over a limit", str(runs[0]["violations"]))
     if "T" in final:
         head.add_row("final: status", final["status"])
-        head.add_row("final: trajectory time T", f"{final['T']:.4f} s ({(final['T_over_step1'] - 1) * 100:+.2f}% on step 1)")
+        head.add_row("final: trajectory time T",
+                     f"{final['T']:.4f} s ({(final['T_over_step1'] - 1) * 100:+.2f}% on step 1)")
         head.add_row("final: runs on the plant", str(final["interactions"]))
         head.add_row("final: samples over a limit", str(final["violations"]))
         head.add_row("final: states marked", str(final["marked_states"]))
@@ -275,7 +277,8 @@ def sweep(
     file: str = typer.Argument(..., help="Sweep file (TOML): [axes], [fixed], [[case]]."),
     out_dir: str = typer.Option(..., "--out", help="Folder of the sweep: cases/<id>/ run directories and results.csv."),
     workers: int = typer.Option(1, help="Local worker processes (0: run the cases here, one after another)."),
-    scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address (e.g. tcp://127.0.0.1:8786): run the cases there."),
+    scheduler: Optional[str] = typer.Option(
+        None, help="Dask scheduler address (e.g. tcp://127.0.0.1:8786): run the cases there."),
 ):
     """Run many plans — the product of the sweep file's axes — and tabulate them in one
     results.csv; running it again resumes (finished cases are kept)."""
@@ -323,8 +326,8 @@ def sweep_report(out_dir: str = typer.Argument(..., help="The folder of a topto 
 @reports_errors
 def report(run_dir: str = typer.Argument(..., help="A run directory of topto plan.")):
     """Draw the figures of a run directory again (phase plane, torques, convergence, interactions)."""
-    from topto.core.errors import first_line
     from topto.app.figures import draw_figures
+    from topto.core.errors import first_line
     from topto.runs.checkpoint import check_run_dir
 
     if os.path.isdir(run_dir):

@@ -12,13 +12,12 @@ import time
 
 import numpy as np
 
-from topto.core.checks import check_number
-from topto.core.errors import ConfigError
 from topto.app.plan import PlanConfig, plan
 from topto.app.wiring import load_path
+from topto.core.checks import check_number
+from topto.core.files import write_json
 from topto.learners.base import Learner
 from topto.robots.limits import resolve_limits
-from topto.core.files import write_json
 
 __all__ = ["compare", "reproduce", "PAPER"]
 
@@ -40,9 +39,9 @@ def compare(path: str = "line", learners=("topto-sarsa", "sarsa"), seeds: int = 
     Returns ``{"rows": [...], "figure": file}``: one row per learner and seed with T, T/T_dp,
     status, episodes, first-success episode and time, learning time.
     """
+    from topto.core.problem import build_problem
     from topto.learners.dp import DPLearner
     from topto.plugins import get_registry
-    from topto.core.problem import build_problem
     from topto.robots.robot import load_robot
 
     reg = registry or get_registry()
@@ -146,7 +145,7 @@ def _report(results: dict) -> str:
               "T initial [s] | T final [s] | runs on the plant | reduction vs NI-like [%] | NI-like over limit | "
               "final over limit | T final / T oracle |")
     lines += [header, "|" + "---|" * 13]
-    for case, (summary, wall) in results.items():
+    for case, (summary, _wall) in results.items():
         paper = PAPER[case]
         ni = summary.get("baselines", {}).get("ni", {})
         final = summary["final"]
@@ -168,11 +167,13 @@ def _report(results: dict) -> str:
         baselines = summary.get("baselines", {})
         lines += [f"## {case}", "",
                   f"Run directory `{case}/` ({wall:.1f} s wall"
-                  f"{', its runs read back from an earlier session' if summary.get('resumed') else ''}). Step 1: T = {summary['step1']['T']:.4f} s in "
+                  f"{', its runs read back from an earlier session' if summary.get('resumed') else ''}). "
+                  f"Step 1: T = {summary['step1']['T']:.4f} s in "
                   f"{summary['step1']['episodes']} episodes ({summary['step1']['status']}); final: "
                   f"{summary['final']['status']}, T = {summary['final']['T']:.4f} s after "
                   f"{summary['final']['interactions']} runs.", "",
-                  "| method | T [s] | plan [s] | samples over a limit | peak measured |τ|/τmax |", "|---|---|---|---|---|"]
+                  "| method | T [s] | plan [s] | samples over a limit | peak measured |τ|/τmax |",
+                  "|---|---|---|---|---|"]
         for name, b in baselines.items():
             if "T" in b and b.get("executed"):
                 lines.append(f"| {name} | {b['T']:.4f} | {b['plan_s']:.3f} | {b['violations']} | "

@@ -162,7 +162,8 @@ class PlanConfig:
                                    label="control period", help="Control period.")
     learner_options: dict = option({}, kind="table", flag="--learner-opt",
                                    help="Learner parameter KEY=VALUE (e.g. alpha=0.8).")
-    plant_options: dict = option({}, kind="table", flag="--plant-opt", help="Plant option KEY=VALUE (e.g. tracking=ideal).")
+    plant_options: dict = option({}, kind="table", flag="--plant-opt",
+                                 help="Plant option KEY=VALUE (e.g. tracking=ideal).")
     out: str | None = option(None, kind="name", metavar="DIR", shown="runs/plan-<time>", help="Run directory.")
     #: Mismatch profile (name or TOML file) for plants that take one; None: ``default``.
     mismatch: str | None = option(None, kind="profile", shown=DEFAULT_MISMATCH,
@@ -294,7 +295,7 @@ def _integer(value) -> bool:
 
 
 def _profile(value) -> bool:
-    from topto.plants.mismatch import MismatchProfile     # recorded as a table, or already read back
+    from topto.plants.mismatch import MismatchProfile  # recorded as a table, or already read back
 
     return isinstance(value, (dict, MismatchProfile))
 

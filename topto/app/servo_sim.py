@@ -27,19 +27,21 @@ def register(cli) -> None:
         gear_ratio: float = typer.Option(100.0, help="Motor turns per joint turn."),
         counts_per_rev: int = typer.Option(1 << 20, help="Encoder counts per motor turn."),
         torque_limit: Optional[str] = typer.Option(None, help="Joint torque limits [N·m] (default: the robot's)."),
-        trip: float = typer.Option(2.0, help="Default max torque (0x6072) as a multiple of the limit (the master may set it)."),
-        fault: List[str] = typer.Option([], "--fault", help="Inject a fault: KIND:node=N[,after=K] (no-enable, tpdo-stop, sync-loss)."),
+        trip: float = typer.Option(
+            2.0, help="Default max torque (0x6072) as a multiple of the limit (the master may set it)."),
+        fault: List[str] = typer.Option(
+            [], "--fault", help="Inject a fault: KIND:node=N[,after=K] (no-enable, tpdo-stop, sync-loss)."),
         seed: int = typer.Option(0, help="Seed of the torque sensor's noise."),
         duration: Optional[float] = typer.Option(None, help="Stop after this many seconds (default: until Ctrl-C)."),
     ):
         """Simulated CiA 402 drives of a simulated arm, reachable with python-can's socketcand interface
         (interface=socketcand, host=127.0.0.1, port=PORT, channel=can0)."""
         from topto.core.errors import ConfigError
-        from topto.robots.limits import resolve_limits
-        from topto.plants.can.plant import parse_node_ids
-        from topto.robots.robot import load_robot
         from topto.plants.can.drives import start_drives
+        from topto.plants.can.plant import parse_node_ids
         from topto.plants.can.socketcand import LOOPBACK, SocketcandServer
+        from topto.robots.limits import resolve_limits
+        from topto.robots.robot import load_robot
 
         if host not in LOOPBACK:
             raise ConfigError(f"servo-sim serves loopback only (127.0.0.1 or ::1), not {host}")

@@ -109,7 +109,8 @@ def load_sweep(file: str, registry=None) -> Sweep:
             raise ConfigError(f"{file}: {name} must be a table")
         for key in table:
             if key.replace("-", "_") not in fields:
-                raise _entry(file, f"{name}.{key}", f"not an option of topto plan (options: {', '.join(sorted(fields))})")
+                raise _entry(file, f"{name}.{key}",
+                             f"not an option of topto plan (options: {', '.join(sorted(fields))})")
     axes = {k.replace("-", "_"): v for k, v in axes.items()}
     fixed = {k.replace("-", "_"): v for k, v in fixed.items()}
     base = os.path.dirname(os.path.abspath(file))
@@ -120,7 +121,7 @@ def load_sweep(file: str, registry=None) -> Sweep:
         if key == "path":
             items = _expand_paths(file, base, items)
         values[key] = items
-    cases = [dict(zip(values, combo)) for combo in itertools.product(*values.values())] if values else []
+    cases = [dict(zip(values, combo, strict=False)) for combo in itertools.product(*values.values())] if values else []
     cases = [{**fixed, **c} for c in cases]
     explicit = [{k.replace("-", "_"): v for k, v in c.items()} for c in explicit]
     cases += [{**fixed, **c} for c in explicit]
@@ -159,10 +160,10 @@ def _expand_paths(file: str, base: str, items: list) -> list:
 def _check_case(file: str, base: str, k: int, case: dict, registry) -> dict:
     """One case's values resolved and checked, as PlanConfig keyword arguments."""
     from topto.app.config import check_plan_fields
-    from topto.plants.mismatch import load_profile
     from topto.app.plan import PlanConfig, preflight
-    from topto.plugins import get_registry
     from topto.core.problem import parse_grid
+    from topto.plants.mismatch import load_profile
+    from topto.plugins import get_registry
 
     reg = registry or get_registry()
     where = f"case {k + 1}"
@@ -352,7 +353,7 @@ def _run_dask(sweep, folders, todo, scheduler, count, update, finished) -> None:
         futures = [client.submit(run_case, sweep.cases[k], folders[k], pure=False,
                                  key=f"topto-case-{hashlib.sha1(folders[k].encode()).hexdigest()[:16]}")
                    for k in todo]
-        index = {f.key: k for f, k in zip(futures, todo)}
+        index = {f.key: k for f, k in zip(futures, todo, strict=False)}
         count["running"] = min(len(todo), sum(client.nthreads().values()) or 1)
         update(dict(count))
         for future in as_completed(futures):
@@ -393,7 +394,7 @@ def _write_results(sweep: Sweep, out: str, rows: list) -> None:
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
     writer.writeheader()
-    for case, row in zip(sweep.cases, rows):
+    for case, row in zip(sweep.cases, rows, strict=False):
         if row is None:
             continue
         values = {k: ("x".join(map(str, v)) if isinstance(v, (tuple, list)) else v)

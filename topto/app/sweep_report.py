@@ -6,8 +6,8 @@ import os
 import statistics
 from collections import defaultdict
 
-from topto.core.errors import ConfigError
 from topto.app.sweep import FINISHED, read_results
+from topto.core.errors import ConfigError
 
 __all__ = ["sweep_report"]
 
@@ -47,7 +47,8 @@ def sweep_report(out: str) -> list[str]:
              f"finished, {sum(r['status'] == 'violation-free' for r in rows)} violation-free, "
              f"{sum(r['status'] not in FINISHED for r in rows)} failed.", "",
              "Medians over the cases of each learner and update (every path, seed and profile):", "",
-             "| learner | update | cases | violation-free | T final / T step 1 | runs | T / T_oracle | learn step 1 [s] |",
+             "| learner | update | cases | violation-free | T final / T step 1 | runs | T / T_oracle "
+             "| learn step 1 [s] |",
              "|---|---|---|---|---|---|---|---|"]
     for (learner, marking), members in sorted(groups.items()):
         lines.append(f"| {learner} | {marking} | {len(members)} | "
@@ -65,7 +66,7 @@ def sweep_report(out: str) -> list[str]:
     for (learner, marking), members in sorted(groups.items()):
         pts = [(r["runs"], r["T_final"]) for r in members if r["runs"] is not None and r["T_final"] is not None]
         if pts:
-            ax.scatter(*zip(*pts), label=f"{learner} / {marking}", s=18)
+            ax.scatter(*zip(*pts, strict=False), label=f"{learner} / {marking}", s=18)
     ax.set_xlabel("runs on the plant")
     ax.set_ylabel("final T [s]")
     ax.set_title("Final trajectory time against runs on the plant")

@@ -182,8 +182,8 @@ def run_baseline(name: str, path, limits: dict, model, grid: tuple[int, int], *,
 
 
 def _dp_torque(path, limits, model, grid, coulomb) -> BaselineResult:
-    from topto.learners.dp import DPLearner
     from topto.core.problem import build_problem
+    from topto.learners.dp import DPLearner
 
     t0 = time.perf_counter()
     constraints = TorqueConstraints(path, limits["velocity"], limits["acceleration"], model=model,
@@ -197,8 +197,8 @@ def _dp_torque(path, limits, model, grid, coulomb) -> BaselineResult:
 def _oracle(path, limits, dynamics, grid, iterations: int = 3) -> BaselineResult:
     """dp with the plant's true dynamics: its perturbed model, Coulomb and viscous friction and
     sensor bias; the viscous bound is re-centred on the previous solution's ṡ each iteration."""
-    from topto.learners.dp import DPLearner
     from topto.core.problem import build_problem
+    from topto.learners.dp import DPLearner
 
     t0 = time.perf_counter()
     kinematic = KinematicConstraints(path, limits["velocity"], limits["acceleration"])

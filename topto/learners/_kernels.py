@@ -18,15 +18,26 @@ the same stream: seeded runs are bit-for-bit repeatable.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from topto.core.jit import njit
 from topto.core.ranges import action_ranges
 from topto.learners.episodes import (
-    C_EPISODE, C_FIRST, C_GREEDY, C_SIZE, C_STALL_RESETS, C_STATUS, C_STEPS, EV_DONE, EV_NONE,
-    STATUS_STALLED, episode_epsilon, episode_gate, path_time, record_success)
+    C_EPISODE,
+    C_FIRST,
+    C_GREEDY,
+    C_SIZE,
+    C_STALL_RESETS,
+    C_STATUS,
+    C_STEPS,
+    EV_DONE,
+    EV_NONE,
+    STATUS_STALLED,
+    episode_epsilon,
+    episode_gate,
+    path_time,
+    record_success,
+)
 from topto.learners.qtable import B_FEAS, B_HEAD, B_HI, B_LO, B_TOP, make_blocks, q_values, set_feasible
 from topto.learners.rng import randint as _randint
 from topto.learners.rng import seed_state

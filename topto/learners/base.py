@@ -182,7 +182,7 @@ def expect_array(value, name: str, dtype, shape: tuple | None = None, learner: s
     """
     ok = isinstance(value, np.ndarray) and value.dtype == np.dtype(dtype)
     if ok and shape is not None:
-        ok = value.ndim == len(shape) and all(w is None or w == v for w, v in zip(shape, value.shape))
+        ok = value.ndim == len(shape) and all(w is None or w == v for w, v in zip(shape, value.shape, strict=False))
     if not ok:
         got = (f"{value.dtype} array of shape {value.shape}" if isinstance(value, np.ndarray)
                else type(value).__name__)

@@ -27,8 +27,8 @@ from topto.core.problem import PhaseProblem
 from topto.learners import _kernels as K
 from topto.learners import qtable
 from topto.learners.base import Learner, LearnResult, reachable_column
-from topto.learners.episodes import Episodes
 from topto.learners.dp import unreachable_message
+from topto.learners.episodes import Episodes
 
 __all__ = ["SarsaLearner", "SarsaState"]
 

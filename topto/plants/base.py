@@ -10,9 +10,9 @@ import numpy as np
 from topto.core.checks import check_number
 from topto.core.errors import ConfigError
 from topto.core.measurement import Measurement
-from topto.plants.mismatch import Perturbation, load_profile, perturbed_model
 from topto.core.trajectory import Trajectory
 from topto.plants.context import PlantContext
+from topto.plants.mismatch import Perturbation, load_profile, perturbed_model
 from topto.robots.robot import Robot
 
 __all__ = ["Plant", "SimulatedPlant", "realise_mismatch", "check_period_and_seed"]
@@ -149,5 +149,5 @@ def realise_mismatch(mismatch, robot, torque_limit=None, velocity_limit=None) ->
 def check_period_and_seed(plant: str, control_period, seed) -> tuple[float, int]:
     """Validated control period [s] and seed, or a one-line ConfigError naming the plant."""
     where = f"{plant} plant: "
-    return (check_number(control_period, "control_period", 0, 1.0, lo_open=True, unit="s", where=where),
-            check_number(seed, "seed", 0, integer=True, where=where))
+    period = check_number(control_period, "control_period", 0, 1.0, lo_open=True, unit="s", where=where)
+    return float(period), int(check_number(seed, "seed", 0, integer=True, where=where))

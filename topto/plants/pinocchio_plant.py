@@ -11,10 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 from topto.core.measurement import Measurement
-from topto.plants.mismatch import perturbed_model
-from topto.robots.robot import inverse_dynamics
 from topto.core.trajectory import Trajectory
 from topto.plants.base import SimulatedPlant, check_period_and_seed, realise_mismatch
+from topto.plants.mismatch import perturbed_model
+from topto.robots.robot import inverse_dynamics
 
 __all__ = ["PinocchioPlant"]
 

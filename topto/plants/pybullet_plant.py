@@ -171,7 +171,7 @@ class PybulletPlant(ServoPlant):
         return tau + self._armature * ref.qdd + self.perturbation.friction(ref.qd)
 
     def _reset(self, q0) -> None:
-        for joint, value in zip(self._joints, q0):
+        for joint, value in zip(self._joints, q0, strict=False):
             self._client.resetJointState(self._body, joint, float(value), 0.0)
 
     def _state(self):

@@ -27,9 +27,9 @@ import numpy as np
 from topto.core.checks import check_number
 from topto.core.errors import ConfigError, DriveFault, PlantError
 from topto.core.measurement import Measurement
-from topto.robots.robot import inverse_dynamics
 from topto.core.trajectory import Trajectory
 from topto.plants.base import SimulatedPlant, check_period_and_seed, realise_mismatch
+from topto.robots.robot import inverse_dynamics
 
 __all__ = ["ServoPlant", "TRACKING_MODES", "DIVERGED"]
 

@@ -16,8 +16,8 @@ from typing import Any
 
 import pluggy
 
-from topto.plugins import hookspecs
 from topto.core.errors import BackendMissingError, ConfigError, UnknownNameError, first_line
+from topto.plugins import hookspecs
 
 __all__ = ["Registry", "Entry", "PluginInfo", "get_registry", "registry_markdown", "KINDS",
            "DISABLE_AUTOLOAD_ENV"]

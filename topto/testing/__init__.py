@@ -53,8 +53,8 @@ def small_problem(n: int = 80, m: int = 100):
     Returns ``(problem, path)``; ``n × m`` grid (default 80×100, solved by dp in ms).
     """
     from topto.core.constraints import KinematicConstraints
-    from topto.paths.spline import SplinePath
     from topto.core.problem import build_problem
+    from topto.paths.spline import SplinePath
 
     s = np.linspace(0.0, 1.0, 21)
     q = np.column_stack([0.8 * np.sin(2.5 * s), 0.5 * (s - 0.4) ** 2, 0.3 * s])
@@ -71,9 +71,9 @@ def demo_trajectory(robot, *, amplitude: float = 0.05, speed: float = 0.3):
     accelerations (the robot's own, scaled by ``speed``, or 5 rad/s²). About 0.2–0.5 s.
     """
     from topto.core.constraints import KinematicConstraints
+    from topto.core.problem import build_problem
     from topto.learners.dp import DPLearner
     from topto.paths.spline import SplinePath
-    from topto.core.problem import build_problem
 
     lo = np.where(np.isfinite(robot.position_lower), robot.position_lower, -1.0)
     hi = np.where(np.isfinite(robot.position_upper), robot.position_upper, 1.0)
@@ -181,8 +181,8 @@ def _check_measurement(m, trajectory, period: float, max_gap, tolerance: float) 
 
 
 def _check_wrong_dof_refused(plant, trajectory) -> None:
-    from topto.paths.spline import SplinePath
     from topto.core.trajectory import Trajectory
+    from topto.paths.spline import SplinePath
 
     dof = trajectory.path.dof + 1
     q = np.zeros((3, dof))

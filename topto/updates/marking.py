@@ -126,7 +126,7 @@ class ScaledMarking(MarkingStrategy):
         marks = np.zeros(problem.grid.shape, dtype=bool)
         columns, ratio = _violating_columns(problem, violations)
         sd = problem.grid.sd
-        for i, r in zip(columns, ratio):
+        for i, r in zip(columns, ratio, strict=False):
             cap = sd[path[i]] / max(r, 1.0) ** self.power
             marks[i] = (sd > cap) | (np.arange(sd.size) >= path[i])
         return marks

@@ -15,15 +15,15 @@ import time
 os.environ.setdefault("TOPTO_DISABLE_PLUGIN_AUTOLOAD", "1")
 
 import numpy as np
-from topto_qlearning import _kernels
-from topto_qlearning.learner import QLearner
 
 from topto.core.constraints import KinematicConstraints
+from topto.core.problem import build_problem
 from topto.learners.dp import DPLearner
 from topto.paths.cartesian import cosine, line
-from topto.core.problem import build_problem
-from topto.robots.robot import load_robot
 from topto.robots import PAPER_ACCELERATION
+from topto.robots.robot import load_robot
+from topto_qlearning import _kernels
+from topto_qlearning.learner import QLearner
 
 GRIDS = {"line": (line, 350, 500), "cosine": (cosine, 550, 500)}
 

@@ -37,8 +37,20 @@ import numpy as np
 
 from topto.core.jit import njit
 from topto.learners.episodes import (
-    C_EPISODE, C_STATUS, C_STEPS, C_SUCCESSES, EV_DONE, EV_NONE, STATUS_CONVERGED, STATUS_STALLED,
-    Episodes, episode_epsilon, episode_gate, path_time, record_success)
+    C_EPISODE,
+    C_STATUS,
+    C_STEPS,
+    C_SUCCESSES,
+    EV_DONE,
+    EV_NONE,
+    STATUS_CONVERGED,
+    STATUS_STALLED,
+    Episodes,
+    episode_epsilon,
+    episode_gate,
+    path_time,
+    record_success,
+)
 from topto.learners.qtable import ragged_offsets
 from topto.learners.rng import randint as _randint
 from topto.learners.rng import seed_state

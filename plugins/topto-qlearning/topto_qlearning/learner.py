@@ -281,7 +281,8 @@ class QLearner(Learner):
         want_off, size = K.make_offsets(qlo, qhi)
         if size != q.size or not np.array_equal(off, want_off):
             raise ValueError("q-learning state: the Q table's layout does not match its stored ranges")
-        if not (np.all(qlo[stored] >= np.maximum(lo[stored], 0)) and np.all(qhi[stored] <= np.minimum(hi[stored], m - 1))
+        if not (np.all(qlo[stored] >= np.maximum(lo[stored], 0))
+                and np.all(qhi[stored] <= np.minimum(hi[stored], m - 1))
                 and np.all((arg == -1) | (stored & (arg >= qlo) & (arg <= qhi)))):
             raise ValueError("q-learning state: a stored range or greedy action is outside the action ranges")
         return state

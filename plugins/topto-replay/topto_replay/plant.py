@@ -41,9 +41,9 @@ import numpy as np
 
 from topto.core.checks import check_number
 from topto.core.errors import ConfigError, MeasurementPending, PlantError
+from topto.core.files import atomic_write, csv_text, write_csv
 from topto.core.measurement import Measurement
 from topto.plants.base import Plant, check_period_and_seed
-from topto.core.files import atomic_write, csv_text, write_csv
 from topto.runs.layout import trajectory_columns
 
 from .log import read_torque_log

@@ -27,12 +27,12 @@ def answer_pending(run_dir: str, plant: str = "mujoco", mismatch: str = "default
     """Write ``torques.csv`` for each pending run of ``run_dir`` from a simulated plant; return them."""
     from topto.app.plan import resume_config
     from topto.app.wiring import load_path
+    from topto.core.trajectory import Trajectory
     from topto.plants.context import PlantContext
     from topto.plants.mismatch import load_profile
-    from topto.robots.limits import resolve_limits
     from topto.plugins import get_registry
+    from topto.robots.limits import resolve_limits
     from topto.robots.robot import load_robot
-    from topto.core.trajectory import Trajectory
 
     if plant == "replay":
         raise ConfigError("replay-answer needs a simulated plant (mujoco, pybullet, pinocchio)")

@@ -159,7 +159,7 @@ class DriveSet:
 
     def __init__(self, bus, plant, node_ids, scalings, home, *, max_torque=None, faults=(), seed: int = 0):
         self.bus, self.plant, self.robot = bus, plant, plant.robot
-        self.nodes = [_Node(n, s, 0) for n, s in zip(node_ids, scalings)]
+        self.nodes = [_Node(n, s, 0) for n, s in zip(node_ids, scalings, strict=False)]
         for k, node in enumerate(self.nodes):
             s = node.scaling
             limit = 3 * s.gear_ratio * s.rated_torque if max_torque is None else max_torque[k]
@@ -298,7 +298,7 @@ class DriveSet:
         layout = node.layout(C.OD.RPDO1_MAPPING)
         if len(data) != layout.size:
             return
-        for (index, sub, _, _), value in zip(layout.entries, layout.unpack(data)):
+        for (index, sub, _, _), value in zip(layout.entries, layout.unpack(data), strict=False):
             node.od[index, sub] = value
             if index == C.OD.CONTROLWORD:
                 node.apply_controlword(value, self._refuses_enable(node))
@@ -434,7 +434,7 @@ def simulated_scalings(torque_limit, gear_ratio, counts_per_rev: int) -> list[C.
     """The simulated motors: rated torque ≈ half the joint's torque limit over the gear (a 2×
     peak), in whole mN·m as 0x6076 holds it (so the master's scaling is the drive's)."""
     return [C.DriveScaling(float(g), int(counts_per_rev), max(1, round(float(t) / float(g) / 2.0 * 1000)) / 1000.0)
-            for g, t in zip(gear_ratio, torque_limit)]
+            for g, t in zip(gear_ratio, torque_limit, strict=False)]
 
 
 #: The simulated plants a drive simulator can stand on, imported on first use.

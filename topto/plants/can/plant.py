@@ -41,11 +41,11 @@ import uuid
 import numpy as np
 
 from topto.core.checks import check_number, is_number
-from topto.plants.can import cia402 as C
 from topto.core.errors import ConfigError, DriveFault, PlantError
 from topto.core.measurement import Measurement
 from topto.core.trajectory import Trajectory
 from topto.plants.base import Plant, check_period_and_seed
+from topto.plants.can import cia402 as C
 
 __all__ = ["CanServoPlant"]
 
@@ -191,7 +191,8 @@ class CanServoPlant(Plant):
                 f"can-servo plant: {dof} axes at {self.bitrate / 1e6:g} Mbit/s need {load.bits} bits per cycle "
                 f"(SYNC + {dof} RPDOs of {C.RPDO.size} B + {dof} TPDOs of {C.TPDO.size} B, worst-case stuffing): "
                 f"a {cycle_s * 1e3:g} ms cycle would load the bus {load.load:.0%} (max_bus_load "
-                f"{self.max_bus_load:.0%}); a {fits * 1e3:g} ms cycle fits ({C.bus_load(dof, self.bitrate, fits).load:.0%})")
+                f"{self.max_bus_load:.0%}); a {fits * 1e3:g} ms cycle fits "
+                f"({C.bus_load(dof, self.bitrate, fits).load:.0%})")
         return float(cycle_s)
 
     def _start_simulator(self, mismatch, faults):
