@@ -57,11 +57,10 @@ def _imports(file: str, rel: list[str]):
                 parts = node.module.split(".")[1:]
             else:
                 continue
-            if parts:
-                yield parts, node.lineno
-            else:                                   # from topto import X
-                for alias in node.names:
-                    yield [alias.name], node.lineno
+            # ``from topto.pkg import name``: the submodule ``name`` if there is one, else the package
+            # (the cycle test takes the longest prefix that is a module).
+            for alias in node.names:
+                yield parts + [alias.name], node.lineno
 
 
 def _layer(parts: list[str]) -> str | None:

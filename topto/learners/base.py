@@ -13,7 +13,7 @@ import numpy as np
 from topto.core.problem import PhaseProblem
 from topto.core.trajectory import Trajectory
 
-__all__ = ["Learner", "LearnResult", "Progress", "StateValue", "expect_array", "reachable_column"]
+__all__ = ["Learner", "LearnResult", "Progress", "StateValue", "expect_array"]
 
 #: ``progress(done, total)``: episodes run so far and the episode cap.
 Progress = Callable[[int, int], None]
@@ -189,14 +189,3 @@ def expect_array(value, name: str, dtype, shape: tuple | None = None, learner: s
         want = "" if shape is None else f" of shape ({', '.join('*' if w is None else str(w) for w in shape)})"
         raise ValueError(f"{learner} state: '{name}' is a {got}, not a {np.dtype(dtype)} array{want}")
     return value
-
-
-def reachable_column(problem: PhaseProblem) -> int:
-    """The last column some sequence of actions from (0, 0) reaches (−1: the start is infeasible).
-
-    ``N − 1`` means the goal column is reached (not necessarily the goal state); a
-    learner can check it before spending episodes on a problem with no trajectory.
-    """
-    from topto.learners import _kernels as K
-
-    return int(K._forward_reach(problem.actions.lo, problem.actions.hi, problem.feasible))

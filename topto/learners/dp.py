@@ -16,7 +16,7 @@ from topto.core.problem import PhaseProblem
 from topto.learners import _kernels
 from topto.learners.base import Learner, LearnResult
 
-__all__ = ["DPLearner", "unreachable_message"]
+__all__ = ["DPLearner", "unreachable_message", "reachable_column"]
 
 
 def unreachable_message(problem: PhaseProblem, reach: int) -> str:
@@ -57,3 +57,12 @@ class DPLearner(Learner):
         return LearnResult(learner=self.name, path=path, T=float(total), status="solved",
                            learn_s=elapsed, first_success_episode=1,
                            first_success_s=elapsed, history=np.array([[1, total]]), successes=1)
+
+
+def reachable_column(problem: PhaseProblem) -> int:
+    """The last column some sequence of actions from (0, 0) reaches (−1: the start is infeasible).
+
+    ``N − 1`` means the goal column is reached (not necessarily the goal state); a
+    learner can check it before spending episodes on a problem with no trajectory.
+    """
+    return int(_kernels._forward_reach(problem.actions.lo, problem.actions.hi, problem.feasible))

@@ -26,8 +26,8 @@ from topto.core.errors import ConfigError, LearningError
 from topto.core.problem import PhaseProblem
 from topto.learners import _kernels as K
 from topto.learners import qtable
-from topto.learners.base import Learner, LearnResult, reachable_column
-from topto.learners.dp import unreachable_message
+from topto.learners.base import Learner, LearnResult
+from topto.learners.dp import reachable_column, unreachable_message
 from topto.learners.episodes import Episodes
 
 __all__ = ["SarsaLearner", "SarsaState"]

@@ -36,8 +36,7 @@ class GreedyLearner(Learner):
             ok[i] = reach & feas[i]
         if not ok[0, 0]:
             # Say where the reachable set ends, as topto's own learners do.
-            from topto.learners.base import reachable_column
-            from topto.learners.dp import unreachable_message
+            from topto.learners.dp import reachable_column, unreachable_message
 
             raise LearningError(f"greedy: {unreachable_message(problem, reachable_column(problem))}")
         path = np.zeros(n, np.int32)

@@ -56,7 +56,8 @@ import numpy as np
 
 from topto.core.checks import check_number
 from topto.core.errors import ConfigError, LearningError
-from topto.learners.base import Learner, LearnResult, reachable_column
+from topto.learners.base import Learner, LearnResult
+from topto.learners.dp import reachable_column
 from topto.learners.episodes import Episodes
 
 from . import _kernels as K
