@@ -148,3 +148,46 @@ def test_the_update_in_the_plugin_guide_runs_as_written(tmp_path):
     assert result.summary["final"]["status"] in ("violation-free", "max-interactions")
     marked = [r["marked"] for r in result.summary["interactions"][:-1]]
     assert all(m > 0 for m in marked) and max(marked) > 1      # a column that went over twice escalated
+
+
+class Tighten(Update):
+    """Test fake: each run over a limit tightens the acceleration rows by 1 % more (a change of
+    rows that depends on the whole history) and marks the paper's states."""
+
+    name = "tighten"
+
+    def __init__(self, limits):
+        self.limits = limits
+
+    def update(self, problem, history):
+        over = sum(not run.clean for run in history)
+        rows = KinematicConstraints(history[-1].trajectory.path, self.limits["velocity"],
+                                    self.limits["acceleration"] * 0.99 ** over)
+        return Change(marks=PaperMarking().update(problem, history).marks, constraints=rows)
+
+
+def test_resuming_after_a_change_of_rows_rebuilds_the_problem_the_runs_left():
+    robot = load_robot("topto6")
+    limits = resolve_limits(robot, torque=TORQUE)
+    path = cosine(robot)
+    problem = build_problem(KinematicConstraints(path, limits["velocity"], limits["acceleration"]), 120, 120)
+    context = PlantContext(robot, 1e-3, 0, limits["torque"], limits["velocity"], limits["acceleration"],
+                           load_profile("default"))
+
+    def method(observer):
+        plant = wrap(PinocchioPlant.from_context(context), context)
+        return Method(problem, DPLearner(), path, plant, Tighten(limits), limits["torque"], max_runs=5,
+                      observer=observer), plant
+
+    whole, plant = method(Collect())
+    with plant:
+        full = whole.run()
+    assert len(full.runs) >= 4 and len({run.learned.T for run in full.runs}) >= 3
+    for cut in (1, 2, 3):
+        again, plant = method(Collect())
+        with plant:
+            plant.continue_after(cut)
+            resumed = again.run(full.runs[0].learned, full.runs[:cut])
+        assert [r.learned.T for r in resumed.runs] == [r.learned.T for r in full.runs]
+        assert resumed.status == full.status
+        assert np.array_equal(resumed.problem.actions.hi, full.problem.actions.hi)

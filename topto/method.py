@@ -26,7 +26,7 @@ from topto.core.problem import PhaseProblem, build_problem
 from topto.core.safety import SafetyError
 from topto.learners.base import Learner, LearnResult
 from topto.plants.base import Plant
-from topto.updates.base import Run, Update
+from topto.updates.base import Change, Run, Update
 from topto.updates.violations import Violations, find_violations
 
 __all__ = ["Method", "Outcome", "Observer", "Stop"]
@@ -106,10 +106,10 @@ class Method:
             step1 = self.learner.learn(self.problem, progress=self.progress)
         self.observer.learned_step1(step1)
         runs, problem = list(history), self.problem
-        for earlier in runs[:-1]:
-            problem = problem.with_marked(earlier.marked)
         try:
-            learned, verifying = self._first(runs, problem, step1)
+            for i, earlier in enumerate(runs[:-1]):     # the problem as the earlier runs left it
+                problem = self._replayed(problem, runs[:i + 1]).with_marked(earlier.marked)
+            learned, verifying, problem = self._first(runs, problem, step1)
             while True:
                 if learned is None:          # the newest run's update: relearn on the changed problem
                     problem = problem.with_marked(runs[-1].marked)
@@ -144,7 +144,7 @@ class Method:
     def _first(self, runs: list[Run], problem: PhaseProblem, step1: LearnResult):
         """What to run first: step 1's trajectory, or the decision after the newest earlier run."""
         if not runs:
-            return step1, False
+            return step1, False, problem
         newest, k = runs[-1], runs[-1].k
         self.observer.say(f"resuming after run {k} ({len(runs)} complete run(s) read back)")
         if newest.stopped:           # the plant stopped it: run that trajectory again, if the cap allows
@@ -153,16 +153,30 @@ class Method:
                                                       f"{newest.fault} (and it was the last of "
                                                       f"--max-interactions {self.max_runs})"))
             self.observer.say(f"run {k} was stopped by the plant ({newest.fault}); running its trajectory again")
-            return newest.learned, False
+            return newest.learned, False, problem
         clean = _clean_streak(runs)
         if clean > self.verify or k + 1 >= self.max_runs:
             raise Stop("violation-free" if clean > self.verify else "max-interactions", None)
         if newest.clean:
-            return newest.learned, True
-        if not newest.marked.any():  # an earlier session could not update after it: try again
-            runs[-1], problem = self._update(problem, runs[:-1], newest)
-            self.observer.run_updated(runs[-1])
-        return None, False
+            return newest.learned, True, problem
+        if newest.marked.any():
+            return None, False, self._replayed(problem, runs)
+        runs[-1], problem = self._update(problem, runs[:-1], newest)   # that session could not update: again
+        self.observer.run_updated(runs[-1])
+        return None, False, problem
+
+    def _replayed(self, problem: PhaseProblem, runs: Sequence[Run]) -> PhaseProblem:
+        """``problem`` with the constraint rows the update chose after ``runs[-1]`` (its marks are on
+        record): an update is a function of the history, so asking it again rebuilds its change."""
+        if runs[-1].clean or runs[-1].stopped:
+            return problem
+        return _with_rows(problem, self._change(problem, list(runs)).constraints)
+
+    def _change(self, problem: PhaseProblem, history: list[Run]) -> Change:
+        try:
+            return self.update.update(problem, history)
+        except ToptoError as exc:
+            raise Stop("marking-failed", ConfigError(str(exc))) from None
 
     def _execute(self, k: int, learned: LearnResult, verifying: bool) -> Run:
         """Run ``learned``'s trajectory on the plant and judge what it measured (no marks yet)."""
@@ -186,32 +200,23 @@ class Method:
         violations = find_violations(trajectory, measurement, self.torque_limit, margin=self.margin,
                                      window=self.window)
         goes_on = fault is not None and fault.kind == "over-torque" and self.go_on_after_trip
-        if goes_on:
-            # The torque trip at the last sample is a violation, even when that sample's
-            # reading (noise, bias) is just under the limit.
-            over = violations.over.copy()
-            over[-1] = True
-            violations = Violations(violations.ratio, over, violations.segment)
+        if goes_on:     # the trip's sample is a violation, even if its reading (noise, bias) is under the limit
+            violations = Violations(violations.ratio, np.r_[violations.over[:-1], True], violations.segment)
         return Run(k, learned, trajectory, measurement, violations, np.zeros(self.problem.grid.shape, bool),
                    plant_s, verifying, None if fault is None else str(fault), fault is not None and not goes_on)
 
     def _update(self, problem: PhaseProblem, earlier: list[Run], run: Run) -> tuple[Run, PhaseProblem]:
         """The update's change after ``run``, checked: ``run`` with its marks (never in the start or
         goal column) and the problem with the new constraints, if any (the marks are applied on relearning)."""
-        try:
-            change = self.update.update(problem, [*earlier, run])
-        except ToptoError as exc:
-            raise Stop("marking-failed", ConfigError(str(exc))) from None
-        if change.constraints is not None:
-            problem = build_problem(change.constraints, *problem.grid.shape).with_marked(problem.marked)
+        change = self._change(problem, [*earlier, run])
+        problem = _with_rows(problem, change.constraints)
         marks = np.zeros(problem.grid.shape, bool) if change.marks is None else np.asarray(change.marks)
         if marks.shape != problem.grid.shape or marks.dtype != bool:
             raise Stop("marking-failed", ConfigError(
                 f"update '{self.update.name}' returned a {marks.dtype} array of shape {marks.shape}, "
                 f"not a boolean mask of the grid {problem.grid.shape}"))
-        marks = marks.copy()
+        marks = marks & ~problem.marked
         marks[0, :] = marks[-1, :] = False
-        marks &= ~problem.marked
         if not marks.any() and change.constraints is None:
             raise Stop("marking-stuck", LearningError(
                 f"run {run.k} exceeded the torque limits but update '{self.update.name}' marked no new state"))
@@ -226,6 +231,11 @@ class Method:
             raise Stop("relearn-failed", LearningError(f"relearning after run {failed.k}: "
                                                        f"{first_line(exc)}")) from None
         return learned
+
+
+def _with_rows(problem: PhaseProblem, rows) -> PhaseProblem:
+    """``problem`` on new constraint rows (None: unchanged), its marks kept."""
+    return problem if rows is None else build_problem(rows, *problem.grid.shape).with_marked(problem.marked)
 
 
 def _clean_streak(runs: Sequence[Run]) -> int:
