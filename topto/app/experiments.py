@@ -16,7 +16,7 @@ from topto.app.plan import PlanConfig, plan
 from topto.app.wiring import load_path
 from topto.core.checks import check_number
 from topto.core.files import write_json
-from topto.learners.base import Learner
+from topto.learners.base import learner_keywords
 from topto.robots.limits import resolve_limits
 
 __all__ = ["compare", "reproduce", "PAPER"]
@@ -61,11 +61,7 @@ def compare(path: str = "line", learners=("topto-sarsa", "sarsa"), seeds: int = 
     rows, histories = [], {}
     for name, factory in factories.items():
         for seed in range(seeds):
-            declared = isinstance(factory, type) and issubclass(factory, Learner)
-            kwargs = {"seed": seed} if not declared or factory.seeded else {}
-            if episodes is not None and (not declared or factory.episode_cap):
-                kwargs["max_episodes"] = episodes
-            learner = factory(**kwargs)
+            learner = factory(**learner_keywords(factory, seed, episodes))
             t0 = time.perf_counter()
             result = learner.learn(problem)
             wall = time.perf_counter() - t0

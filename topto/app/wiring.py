@@ -16,7 +16,7 @@ from topto.app.options import PlanConfig, check_config
 from topto.core.errors import ConfigError, ToptoError, first_line
 from topto.core.path import Path
 from topto.core.problem import check_grid_fits
-from topto.learners.base import Learner
+from topto.learners.base import Learner, learner_keywords
 from topto.plants.base import Plant
 from topto.plants.context import PlantContext
 from topto.plants.mismatch import load_profile
@@ -132,14 +132,8 @@ def create(checked: Checked, kind: str, *args, **kwargs):
 
 def learner_for(checked: Checked, config: PlanConfig) -> Learner:
     """The configured learner; ``seed`` and ``max_episodes`` are passed where the learner declares them."""
-    options = dict(config.learner_options)
-    factory = checked.factories["learner"][1]
-    declared = _is(factory, Learner)
-    if not declared or factory.seeded:
-        options.setdefault("seed", config.seed)
-    if config.episodes is not None and (not declared or factory.episode_cap):
-        options.setdefault("max_episodes", config.episodes)
-    return create(checked, "learner", **options)
+    keywords = learner_keywords(checked.factories["learner"][1], config.seed, config.episodes)
+    return create(checked, "learner", **{**keywords, **config.learner_options})
 
 
 def plant_context(config: PlanConfig, robot, limits: dict, profile, run_dir: str) -> PlantContext:

@@ -13,7 +13,7 @@ import numpy as np
 from topto.core.problem import PhaseProblem
 from topto.core.trajectory import Trajectory
 
-__all__ = ["Learner", "LearnResult", "Progress", "StateValue", "expect_array"]
+__all__ = ["Learner", "LearnResult", "Progress", "StateValue", "expect_array", "learner_keywords"]
 
 #: ``progress(done, total)``: episodes run so far and the episode cap.
 Progress = Callable[[int, int], None]
@@ -189,3 +189,14 @@ def expect_array(value, name: str, dtype, shape: tuple | None = None, learner: s
         want = "" if shape is None else f" of shape ({', '.join('*' if w is None else str(w) for w in shape)})"
         raise ValueError(f"{learner} state: '{name}' is a {got}, not a {np.dtype(dtype)} array{want}")
     return value
+
+
+def learner_keywords(factory, seed: int, max_episodes: int | None = None) -> dict:
+    """The keywords topto passes a learner factory: ``seed`` and ``max_episodes`` where a
+    :class:`Learner` subclass declares them (``seeded``, ``episode_cap``); both to a plain
+    function (``max_episodes`` only when given)."""
+    declared = isinstance(factory, type) and issubclass(factory, Learner)
+    keywords = {"seed": seed} if not declared or factory.seeded else {}
+    if max_episodes is not None and (not declared or factory.episode_cap):
+        keywords["max_episodes"] = max_episodes
+    return keywords

@@ -19,7 +19,6 @@ path (``tests/test_conformance.py``).
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 import os
@@ -255,16 +254,11 @@ def check_learner(factory, *, tolerance: float = 0.05, seed: int = 3, max_episod
 
 
 def _make_learner(factory, seed, max_episodes):
-    from topto.learners.base import Learner
+    from topto.learners.base import Learner, learner_keywords
 
-    try:
-        params = inspect.signature(factory).parameters
-        takes_all = any(p.kind is p.VAR_KEYWORD for p in params.values())
-    except (TypeError, ValueError):
-        params, takes_all = {}, True
-    kwargs = {k: v for k, v in (("seed", seed), ("max_episodes", max_episodes))
-              if takes_all or k in params}
-    learner = factory(**kwargs)
+    # The episode cap (for a quick check) goes to learners that declare one; a plain function gets the seed.
+    declared = isinstance(factory, type) and issubclass(factory, Learner)
+    learner = factory(**learner_keywords(factory, seed, max_episodes if declared else None))
     _require(isinstance(learner, Learner), "the factory returns a topto.learners.base.Learner")
     _require(isinstance(learner.name, str) and learner.name, "learner.name is a non-empty str")
     return learner
