@@ -191,3 +191,69 @@ def test_resuming_after_a_change_of_rows_rebuilds_the_problem_the_runs_left():
         assert [r.learned.T for r in resumed.runs] == [r.learned.T for r in full.runs]
         assert resumed.status == full.status
         assert np.array_equal(resumed.problem.actions.hi, full.problem.actions.hi)
+
+
+class Shrink(Update):
+    """Test fake: each run over a limit gets acceleration rows 15 % tighter (no marks)."""
+
+    name = "shrink"
+
+    def __init__(self, limits):
+        self.limits = limits
+
+    def update(self, problem, history):
+        return Change(constraints=KinematicConstraints(history[-1].trajectory.path, self.limits["velocity"],
+                                                       self.limits["acceleration"] * 0.85 ** len(history)))
+
+
+def test_new_rows_are_discretised_on_the_grid_of_step_1_so_what_runs_is_what_was_learnt():
+    robot = load_robot("topto6")
+    limits = resolve_limits(robot, torque=TORQUE)
+    path = cosine(robot)
+    problem = build_problem(KinematicConstraints(path, limits["velocity"], limits["acceleration"]), 120, 120)
+    context = PlantContext(robot, 1e-3, 0, limits["torque"], limits["velocity"], limits["acceleration"],
+                           load_profile("default"))
+    seen = Collect()
+    with wrap(PinocchioPlant.from_context(context), context) as plant:
+        outcome = Method(problem, DPLearner(), path, plant, Shrink(limits), limits["torque"], max_runs=3,
+                         observer=seen).run()
+    assert outcome.status in ("violation-free", "max-interactions") and len(seen.runs) >= 2
+    assert np.array_equal(outcome.problem.grid.sd, problem.grid.sd)
+    for run in seen.runs:      # the time law executed is the one learnt (same ṡ axis)
+        assert abs(run.trajectory.duration - run.learned.T) < 1e-9
+
+
+class _StopsThenFails(PinocchioPlant):
+    """Test fake: the real Pinocchio plant whose drives stop run 0 half-way, and whose bus is down after."""
+
+    name = "stops-then-fails"
+    calls = 0
+
+    def execute(self, trajectory):
+        from topto.core.errors import DriveFault, PlantError
+
+        _StopsThenFails.calls += 1
+        measurement = super().execute(trajectory)
+        if _StopsThenFails.calls == 1:
+            half = measurement.t.size // 2
+            cut = type(measurement)(measurement.t[:half], measurement.q[:half], measurement.tau[:half])
+            raise DriveFault("drive 3 faulted", kind="fault", measurement=cut)
+        raise PlantError("bus is down")
+
+
+def test_a_failure_after_a_resumed_stopped_run_is_not_reported_as_that_run(tmp_path):
+    from topto.core.errors import PlantError
+
+    plugin = types.ModuleType("flaky_plugin")
+    plugin.register_plants = hookimpl(lambda register: register("stops-then-fails", _StopsThenFails))
+    reg = Registry.from_entry_points(autoload=False)
+    reg.add_plugin(plugin, "flaky", "0")
+    config = PlanConfig(path="cosine", learner="dp", plant="stops-then-fails", out=str(tmp_path))
+    _StopsThenFails.calls = 0
+    with pytest.raises(PlantError, match="samples before it are kept"):
+        plan(config, registry=reg)
+    with pytest.raises(PlantError) as info:
+        plan(config, registry=reg, resume=True)
+    assert "bus is down" in str(info.value) and "samples before it" not in str(info.value)
+    final = json.load(open(tmp_path / "summary.json"))["final"]
+    assert final == {"status": "plant-failed", "error": "run 1: bus is down", "interactions": 1}

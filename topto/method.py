@@ -1,15 +1,12 @@
 """The two-step method (DESIGN.md §2), top to bottom, with no file I/O.
 
-1. **Step 1**: learn the time-optimal trajectory on the grid with the kinematic
-   constraints only (no dynamic model).
-2. **Step 2**: run it on the plant, map the measured torques to the grid, let the
-   update change the problem where a limit was exceeded, relearn from the learner's
-   own state, and repeat until a run is clean (``verify`` more clean repeats) or
-   ``max_runs`` runs were made.
+1. **Step 1**: learn the time-optimal trajectory on the grid, kinematic constraints only.
+2. **Step 2**: run it on the plant, map the measured torques to the grid, let the update
+   change the problem where a limit was exceeded, relearn from the learner's own state;
+   repeat until a run is clean (and ``verify`` clean repeats) or ``max_runs`` runs were made.
 
-The method talks to the outside through an :class:`Observer` (the run directory's
-recorder, :mod:`topto.runs`). Resuming is the same method given the runs already
-made (``history``): it goes on at the decision that followed the newest one.
+The method talks to the outside through an :class:`Observer` (the run directory's recorder,
+:mod:`topto.runs`). Resuming is the same method given the runs already made (``history``).
 """
 
 from __future__ import annotations
@@ -22,7 +19,7 @@ import numpy as np
 
 from topto.core.errors import ConfigError, LearningError, MeasurementPending, PlantError, ToptoError, first_line
 from topto.core.path import Path
-from topto.core.problem import PhaseProblem, build_problem
+from topto.core.problem import PhaseProblem, problem_on
 from topto.core.safety import SafetyError
 from topto.learners.base import Learner, LearnResult
 from topto.plants.base import Plant
@@ -50,20 +47,24 @@ class Observer:
 
 @dataclass
 class Outcome:
-    """How the method ended: ``status`` (``violation-free``, ``max-interactions``, …), every run, the problem."""
+    """How the method ended: ``status`` (``violation-free``, ``max-interactions``, …), every run, the problem,
+    the error to raise (None: it ended as it should), the run the ending is about (None: the last attempt
+    measured nothing) and ``note``, what the record says about it."""
 
     status: str
     runs: list[Run]
     problem: PhaseProblem
     error: ToptoError | None = None
+    run: Run | None = None
+    note: str | None = None
 
 
 class Stop(Exception):
-    """Ends the method: ``status`` and the one-line ``error`` (None: it ended as it should)."""
+    """Ends the method early: the fields of its :class:`Outcome`."""
 
-    def __init__(self, status: str, error: ToptoError | None):
+    def __init__(self, status: str, error: ToptoError | None, run: Run | None = None, note: str | None = None):
         super().__init__(str(error))
-        self.status, self.error = status, error
+        self.status, self.error, self.run, self.note = status, error, run, note
 
 
 @dataclass
@@ -132,14 +133,14 @@ class Method:
                     raise stop
                 if run.stopped:
                     raise Stop("plant-failed", PlantError(f"run {k} on plant '{self.plant.name}' failed: "
-                                                          f"{run.fault}"))
+                                                          f"{run.fault}"), run, run.fault)
                 if last:
-                    return Outcome("violation-free" if done else "max-interactions", runs, problem)
+                    return Outcome("violation-free" if done else "max-interactions", runs, problem, run=run)
                 learned, verifying = (run.learned, True) if run.clean else (None, False)
                 if clean:
                     say(f"verifying the trajectory of run {k - clean + 1} ({clean} of {self.verify + 1} clean)")
         except Stop as stop:
-            return Outcome(stop.status, runs, problem, stop.error)
+            return Outcome(stop.status, runs, problem, stop.error, stop.run, stop.note)
 
     def _first(self, runs: list[Run], problem: PhaseProblem, step1: LearnResult):
         """What to run first: step 1's trajectory, or the decision after the newest earlier run."""
@@ -151,12 +152,12 @@ class Method:
             if k + 1 >= self.max_runs:
                 raise Stop("plant-failed", PlantError(f"run {k} on plant '{self.plant.name}' failed: "
                                                       f"{newest.fault} (and it was the last of "
-                                                      f"--max-interactions {self.max_runs})"))
+                                                      f"--max-interactions {self.max_runs})"), newest, newest.fault)
             self.observer.say(f"run {k} was stopped by the plant ({newest.fault}); running its trajectory again")
             return newest.learned, False, problem
         clean = _clean_streak(runs)
         if clean > self.verify or k + 1 >= self.max_runs:
-            raise Stop("violation-free" if clean > self.verify else "max-interactions", None)
+            raise Stop("violation-free" if clean > self.verify else "max-interactions", None, newest)
         if newest.clean:
             return newest.learned, True, problem
         if newest.marked.any():
@@ -176,7 +177,7 @@ class Method:
         try:
             return self.update.update(problem, history)
         except ToptoError as exc:
-            raise Stop("marking-failed", ConfigError(str(exc))) from None
+            raise Stop("marking-failed", ConfigError(str(exc)), history[-1], str(exc)) from None
 
     def _execute(self, k: int, learned: LearnResult, verifying: bool) -> Run:
         """Run ``learned``'s trajectory on the plant and judge what it measured (no marks yet)."""
@@ -186,16 +187,15 @@ class Method:
         try:
             measurement = self.plant.execute(trajectory)
         except SafetyError as exc:
-            raise Stop("refused", SafetyError(f"run {k} refused: {exc}")) from None
+            raise Stop("refused", SafetyError(f"run {k} refused: {exc}"), None, f"run {k} refused: {exc}") from None
         except MeasurementPending as exc:
-            raise Stop("awaiting-measurement", MeasurementPending(f"run {k}: {exc}")) from None
+            raise Stop("awaiting-measurement", MeasurementPending(f"run {k}: {exc}"), None, f"run {k}: {exc}") from None
         except PlantError as exc:
             if exc.measurement is None or exc.measurement.dof != self.torque_limit.size:
-                raise Stop("plant-failed", PlantError(f"run {k} on plant '{self.plant.name}' failed: {exc}")) from None
+                raise self._failed(k, str(exc)) from None
             measurement, fault = exc.measurement, exc
         except (ToptoError, ValueError, ArithmeticError, RuntimeError) as exc:
-            raise Stop("plant-failed", PlantError(f"run {k} on plant '{self.plant.name}' failed: "
-                                                  f"{first_line(exc)}")) from None
+            raise self._failed(k, first_line(exc)) from None
         plant_s = time.perf_counter() - t0
         violations = find_violations(trajectory, measurement, self.torque_limit, margin=self.margin,
                                      window=self.window)
@@ -205,6 +205,10 @@ class Method:
         return Run(k, learned, trajectory, measurement, violations, np.zeros(self.problem.grid.shape, bool),
                    plant_s, verifying, None if fault is None else str(fault), fault is not None and not goes_on)
 
+    def _failed(self, k: int, why: str) -> Stop:
+        return Stop("plant-failed", PlantError(f"run {k} on plant '{self.plant.name}' failed: {why}"), None,
+                    f"run {k}: {why}")
+
     def _update(self, problem: PhaseProblem, earlier: list[Run], run: Run) -> tuple[Run, PhaseProblem]:
         """The update's change after ``run``, checked: ``run`` with its marks (never in the start or
         goal column) and the problem with the new constraints, if any (the marks are applied on relearning)."""
@@ -212,14 +216,14 @@ class Method:
         problem = _with_rows(problem, change.constraints)
         marks = np.zeros(problem.grid.shape, bool) if change.marks is None else np.asarray(change.marks)
         if marks.shape != problem.grid.shape or marks.dtype != bool:
-            raise Stop("marking-failed", ConfigError(
-                f"update '{self.update.name}' returned a {marks.dtype} array of shape {marks.shape}, "
-                f"not a boolean mask of the grid {problem.grid.shape}"))
+            why = (f"update '{self.update.name}' returned a {marks.dtype} array of shape {marks.shape}, "
+                   f"not a boolean mask of the grid {problem.grid.shape}")
+            raise Stop("marking-failed", ConfigError(why), run, why)
         marks = marks & ~problem.marked
         marks[0, :] = marks[-1, :] = False
         if not marks.any() and change.constraints is None:
             raise Stop("marking-stuck", LearningError(
-                f"run {run.k} exceeded the torque limits but update '{self.update.name}' marked no new state"))
+                f"run {run.k} exceeded the torque limits but update '{self.update.name}' marked no new state"), run)
         return run.with_marked(marks), problem
 
     def _relearn(self, problem: PhaseProblem, failed: Run) -> LearnResult:
@@ -228,21 +232,16 @@ class Method:
             learned = self.learner.learn(problem, state=failed.learned.state, progress=self.progress)
             learned.trajectory(problem, self.path)
         except (ToptoError, ValueError) as exc:
-            raise Stop("relearn-failed", LearningError(f"relearning after run {failed.k}: "
-                                                       f"{first_line(exc)}")) from None
+            raise Stop("relearn-failed", LearningError(f"relearning after run {failed.k}: {first_line(exc)}"),
+                       failed, first_line(exc)) from None
         return learned
 
 
 def _with_rows(problem: PhaseProblem, rows) -> PhaseProblem:
-    """``problem`` on new constraint rows (None: unchanged), its marks kept."""
-    return problem if rows is None else build_problem(rows, *problem.grid.shape).with_marked(problem.marked)
+    """``problem`` with new constraint rows on its own grid (None: unchanged), its marks kept."""
+    return problem if rows is None else problem_on(rows, problem.grid, problem.marked)
 
 
 def _clean_streak(runs: Sequence[Run]) -> int:
     """Clean runs in a row at the end of ``runs`` (of one trajectory: a relearn breaks the streak)."""
-    count = 0
-    for run in reversed(runs):
-        if not run.clean:
-            break
-        count += 1
-    return count
+    return next((i for i, run in enumerate(reversed(runs)) if not run.clean), len(runs))

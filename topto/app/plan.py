@@ -155,8 +155,8 @@ def _raise_if_stopped(outcome: Outcome, out: str) -> None:
     error = outcome.error
     if isinstance(error, MeasurementPending):
         raise MeasurementPending(f"{error}; then continue with: topto plan --resume {out}")
-    if outcome.status == "plant-failed" and outcome.runs and outcome.runs[-1].stopped:
-        kept = f"the {outcome.runs[-1].measurement.t.size} samples before it are kept in {out}"
+    if outcome.status == "plant-failed" and outcome.run is not None and outcome.run.stopped:
+        kept = f"the {outcome.run.measurement.t.size} samples before it are kept in {out}"
         raise type(error)(f"{error} ({kept})")
     raise type(error)(f"{error} (run directory {out})")
 

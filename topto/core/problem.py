@@ -13,7 +13,7 @@ from topto.core.errors import ConfigError, GridTooLargeError
 from topto.core.grid import PhaseGrid
 
 __all__ = ["PhaseProblem", "build_problem", "available_memory", "check_grid_fits",
-           "parse_grid"]
+           "parse_grid", "problem_on"]
 
 #: Bytes per grid state of the tables built before the action count is known
 #: (action ranges, offsets, masks, value function).
@@ -112,7 +112,13 @@ def build_problem(constraints: ConstraintSet, n: int, m: int,
     finite = mvc[np.isfinite(mvc)]
     if finite.size == 0 or finite.max() <= 0:
         raise ConfigError("the constraints bound no pseudo-velocity: the MVC is infinite or zero everywhere")
-    grid = PhaseGrid(s, np.linspace(0.0, float(finite.max()), m))
+    return problem_on(constraints, PhaseGrid(s, np.linspace(0.0, float(finite.max()), m)), marked)
+
+
+def problem_on(constraints: ConstraintSet, grid: PhaseGrid, marked: np.ndarray | None = None) -> PhaseProblem:
+    """``constraints`` discretised on a given ``grid`` (step 2: new rows on the grid of step 1,
+    so that marks, learner states and trajectories keep their meaning)."""
+    mvc = constraints.mvc(grid.s)
     actions = constraints.action_table(grid)
     feasible = grid.sd[None, :] <= mvc[:, None] * (1 + 1e-12)
     feasible[-1, 1:] = False                   # only (N−1, 0) in the last column
@@ -120,5 +126,5 @@ def build_problem(constraints: ConstraintSet, n: int, m: int,
     marked = np.zeros(grid.shape, bool) if marked is None else np.asarray(marked, bool)
     problem = PhaseProblem(grid, actions, feasible & ~marked, marked)
     # The Q table is ragged: one float per in-range action.
-    check_grid_fits(n, m, 8 * problem.action_count, what="its state tables and Q table")
+    check_grid_fits(*grid.shape, 8 * problem.action_count, what="its state tables and Q table")
     return problem

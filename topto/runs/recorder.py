@@ -140,17 +140,15 @@ class Recorder(Observer):
         write_run_arrays(where(RUN_FILE), run.measurement, run.violations, run.marked)
 
     def finished(self, outcome: Outcome) -> None:
-        """``summary.json``'s ``final``: how the method ended."""
-        error = None if outcome.error is None else str(outcome.error)
-        ran = outcome.status not in ("refused", "awaiting-measurement") and outcome.runs and not (
-            outcome.status == "plant-failed" and not outcome.runs[-1].stopped)
-        if ran:
-            self.summary["final"] = final_record(self.summary, outcome.runs[-1], outcome.problem, outcome.status,
-                                                 error)
+        """``summary.json``'s ``final``: how the method ended (after a run, or before one measured anything)."""
+        if outcome.run is not None:
+            self.summary["final"] = final_record(self.summary, outcome.run, outcome.problem, outcome.status,
+                                                 outcome.note)
         else:
-            if outcome.status == "refused" and not outcome.runs:
-                self.summary["step1"]["execution"] = {"executed": False, "refused": error}
-            self.summary["final"] = stopped_record(self.summary, outcome.status, error or "")
+            note = outcome.note or ""
+            if outcome.status == "refused" and not outcome.runs:      # step 1's trajectory was refused
+                self.summary["step1"]["execution"] = {"executed": False, "refused": note.split(": ", 1)[-1]}
+            self.summary["final"] = stopped_record(self.summary, outcome.status, note)
         self.write_summary()
 
     def interrupted(self) -> None:

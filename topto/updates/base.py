@@ -76,7 +76,8 @@ class Change:
     Attributes:
         marks: States to make infeasible, boolean ``(N, M)``, or None.
         constraints: A constraint set replacing the problem's (its rows are discretised
-            again on the same grid; marks made so far are kept), or None.
+            again on the same grid, :func:`~topto.core.problem.problem_on`; marks made so far
+            are kept), or None.
     """
 
     marks: np.ndarray | None = None
