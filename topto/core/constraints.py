@@ -41,6 +41,11 @@ __all__ = ["LinearRows", "ConstraintSet", "KinematicConstraints", "ActionTable",
 #: 0 and 1 are the segment's two states; the interior points keep the executed
 #: trajectory within the limits between grid points, where q'(s) and q''(s) change.
 SEGMENT_FRACTIONS = np.linspace(0.0, 1.0, 5)
+#: Largest step in s between two checked points of a segment before refinement [-]: a
+#: coarse grid is checked as finely along the path as a fine one. (On a 48-column grid the
+#: first 5 points missed a velocity excess of 2e-6 at 1.4 % of a segment, where q'(s)
+#: turns; the paper's 350- and 550-column grids already meet it.)
+MAX_CHECK_STEP = 5e-4
 #: Most check points per segment of the adaptive refinement (see ``action_table``).
 MAX_FRACTIONS = 4097
 #: A segment's checks stop once this many doublings in a row changed none of its ranges.
@@ -140,15 +145,16 @@ class ConstraintSet(abc.ABC):
         fraction of the segment from s_i to s_{i+1}.
 
         The fractions adapt to the path: each segment is checked at
-        :data:`SEGMENT_FRACTIONS`, then at twice as many points, and so on until
+        :data:`SEGMENT_FRACTIONS` (more where a segment is longer than
+        :data:`MAX_CHECK_STEP` allows), then at twice as many points, and so on until
         :data:`STABLE_DOUBLINGS` doublings in a row change none of its ranges (up
         to :data:`MAX_FRACTIONS`). A coarse grid on a wiggly path is thus checked
         densely, and a fine grid on a smooth path cheaply.
         """
-        lo, hi = self._ranges(grid, np.arange(grid.n - 1), SEGMENT_FRACTIONS.size)
+        count = max(SEGMENT_FRACTIONS.size, int(np.ceil(grid.ds / MAX_CHECK_STEP)) + 1)
+        lo, hi = self._ranges(grid, np.arange(grid.n - 1), count)
         todo = np.arange(grid.n - 1)
         calm = np.zeros(grid.n - 1, np.int64)          # doublings in a row without change
-        count = SEGMENT_FRACTIONS.size
         while todo.size and count < MAX_FRACTIONS:
             count = 2 * count - 1                      # keeps the previous points
             lo2, hi2 = self._ranges(grid, todo, count)
