@@ -36,6 +36,7 @@ import can
 import numpy as np
 
 from topto.plants.can import cia402 as C
+from topto.plants.servo import ServoPlant
 from topto.robots.robot import inverse_dynamics
 
 __all__ = ["DriveSet", "Fault", "parse_fault", "simulated_scalings", "start_drives"]
@@ -176,7 +177,8 @@ class DriveSet:
         self.true_torque = []               # (t, tau) at each SYNC in motion, for tests
         self._stop = threading.Event()
         self._thread = None
-        self._servo = getattr(plant, "tracking", "ideal") == "closed-loop"
+        # A simulator with its own servo (MuJoCo, PyBullet) tracks in closed loop; Pinocchio is ideal.
+        self._servo = isinstance(plant, ServoPlant) and plant.tracking == "closed-loop"
 
     # Running -----------------------------------------------------------------------------
     def start(self) -> "DriveSet":
