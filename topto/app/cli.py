@@ -334,7 +334,7 @@ def report(run_dir: str = typer.Argument(..., help="A run directory of topto pla
         check_run_dir(run_dir)     # a run directory from elsewhere: refuse files that could run code
     try:
         files = draw_figures(run_dir)
-    except (ValueError, KeyError, TypeError, IndexError, AttributeError) as exc:
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError, RecursionError) as exc:
         # A run directory holds topto's own files; one cut short or edited by hand (summary.json
         # not JSON, a key or a column missing) is answered in one line, not from deep in the drawing.
         raise ConfigError(f"cannot draw the figures of {run_dir}: a file of the run directory is damaged "

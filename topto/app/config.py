@@ -64,6 +64,8 @@ def load_config(file: str) -> dict:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{file}: malformed TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{file}: malformed TOML: nested too deeply") from None
     out: dict = {}
     for raw_key, value in data.items():
         key = raw_key.replace("-", "_")

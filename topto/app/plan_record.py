@@ -44,7 +44,7 @@ def refuse_another_run(out: str, record: dict) -> None:
     try:
         with open(target, encoding="utf-8") as f:
             old = json.load(f).get("config", {})
-    except (OSError, ValueError, AttributeError):
+    except (OSError, ValueError, AttributeError, RecursionError):
         old = None
     new = json.loads(json.dumps(record["config"]))
     new.pop("out", None)               # a run directory moved elsewhere is the same run
@@ -79,7 +79,7 @@ def resume_config(run_dir: str) -> PlanConfig:
     try:
         record = json.loads(text)
         schema, fields = record["schema"], dict(record["config"])
-    except (ValueError, KeyError, TypeError):
+    except (ValueError, KeyError, TypeError, RecursionError):
         raise ConfigError(f"--resume {run_dir}: {PLAN_FILE} is not a topto run configuration") from None
     if schema != PLAN_SCHEMA:
         raise ConfigError(f"--resume {run_dir}: written by topto {record.get('topto_version', '?')} "

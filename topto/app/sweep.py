@@ -96,6 +96,8 @@ def load_sweep(file: str, registry=None) -> Sweep:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{file}: malformed TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(f"{file}: malformed TOML (nested too deeply)") from None
     unknown = sorted(set(doc) - {"axes", "fixed", "case"})
     if unknown:
         raise ConfigError(f"{file}: unknown table {unknown[0]!r} (a sweep has [axes], [fixed] and [[case]])")
@@ -238,7 +240,7 @@ def _read_json(file: str):
     try:
         with open(file, encoding="utf-8") as fh:
             return json.load(fh)
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
 
 

@@ -38,6 +38,8 @@ def _parse_json(text: str, file: str):
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise PathError(f"{file}: malformed JSON ({exc.msg} at line {exc.lineno})") from None
+    except RecursionError:
+        raise PathError(f"{file}: malformed JSON (nested too deeply)") from None
     names, s = None, None
     if isinstance(data, dict):
         if "q" not in data:

@@ -249,6 +249,8 @@ def load_profile(name_or_file) -> MismatchProfile:
         table = tomllib.loads(body)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"mismatch profile {text}: malformed TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(f"mismatch profile {text}: malformed TOML (nested too deeply)") from None
     if "mismatch" in table:
         if not isinstance(table["mismatch"], dict):
             raise ConfigError(f"mismatch profile {text}: [mismatch] must be a table")

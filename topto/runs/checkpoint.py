@@ -251,7 +251,7 @@ def _written_by(out: str) -> str:
         try:
             with open(os.path.join(out, name), encoding="utf-8") as fh:
                 version = json.load(fh).get("topto_version")
-        except (OSError, ValueError, AttributeError):
+        except (OSError, ValueError, AttributeError, RecursionError):
             continue
         if isinstance(version, str) and version:
             return f"topto {_one_line(version, 40)}"
@@ -396,7 +396,7 @@ def read_committed(folder: str, grid_shape) -> dict:
             measurement = Measurement(z["t"], z["q"], z["tau"], json.loads(str(z["info"])))
             violations = Violations(z["ratio"], z["over"], z["segment"])
             cells = z["marked"]
-    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as exc:
+    except (OSError, ValueError, KeyError, TypeError, EOFError, RecursionError, zipfile.BadZipFile) as exc:
         raise ConfigError(f"{folder}: cannot read the run ({type(exc).__name__}: {exc}); "
                           f"the run directory was edited") from None
     marked = np.zeros(grid_shape, bool)

@@ -70,6 +70,6 @@ def read_earlier(out: str, digest: str, learner, problem: PhaseProblem, path: Pa
         created, resumed = old.get("created"), list(old.get("resumed") or [])
         baselines = {k: v for k, v in (old.get("baselines") or {}).items()
                      if isinstance(v, dict) and v.get("executed")}
-    except (OSError, ValueError, AttributeError):
+    except (OSError, ValueError, AttributeError, RecursionError):
         created, resumed, baselines = None, [], {}
     return Earlier(step1, runs, created, resumed, baselines)

@@ -1,0 +1,64 @@
+"""Deeply nested JSON and TOML, in every file topto reads, is answered in one line (no RecursionError)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+from typer.testing import CliRunner
+
+from topto.app.cli import app
+
+DEEP = 100_000
+
+
+def _one_line(result, *fragments):
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert result.exit_code == 2 and len(lines) == 1 and lines[0].startswith("topto: error: "), result.stderr
+    assert "Traceback" not in result.output and "RecursionError:" not in lines[0].split("(")[0]
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+def _topto(*args):
+    return CliRunner().invoke(app, list(args))
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "run"
+    result = _topto("plan", "--learner", "dp", "--path", "cosine", "--grid", "60x60", "--max-interactions", "2",
+                    "--no-figures", "--out", str(out))
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_a_deep_waypoint_file(tmp_path):
+    path = tmp_path / "deep.json"
+    path.write_text("[" * DEEP)
+    _one_line(_topto("plan", "--path", str(path), "--out", str(tmp_path / "o")), "deep.json", "nested too deeply")
+
+
+@pytest.mark.parametrize("name, option", [("plan.toml", "--config"), ("profile.toml", "--mismatch")])
+def test_a_deep_toml_file(tmp_path, name, option):
+    path = tmp_path / name
+    path.write_text("a = " + "[" * DEEP)
+    _one_line(_topto("plan", option, str(path), "--out", str(tmp_path / "o")), name, "nested too deeply")
+
+
+def test_a_deep_sweep_file(tmp_path):
+    path = tmp_path / "cell.toml"
+    path.write_text("[axes]\nseed = " + "[" * DEEP)
+    _one_line(_topto("sweep", str(path), "--out", str(tmp_path / "o")), "cell.toml", "nested too deeply")
+
+
+@pytest.mark.parametrize("name, command", [("plan.json", "plan"), ("summary.json", "report"),
+                                           ("interactions/000/record.json", "plan")])
+def test_a_deep_file_in_a_run_directory(tmp_path, run_dir, name, command):
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    (copy / name).write_text("[" * DEEP)
+    args = ("plan", "--resume", str(copy)) if command == "plan" else ("report", str(copy))
+    _one_line(_topto(*args))
+    assert json.loads((run_dir / "summary.json").read_text())["final"]["status"]      # the original is untouched
