@@ -164,6 +164,14 @@ def test_a_checkpoint_of_another_version_or_problem_is_refused(tmp_path, referen
     record["config"]["velocity"] = [v * 0.9 for v in reference.summary["limits"]["velocity"]]
     with open(os.path.join(out, "plan.json"), "w", encoding="utf-8") as fh:
         json.dump(record, fh)
+    with pytest.raises(ConfigError, match="plan.json was edited after the run started"):
+        resume_config(out)
+    # Edited with its digest made to match: the checkpoints' fingerprint still refuses another problem.
+    from topto.app.plan_record import config_digest
+
+    record["config_digest"] = config_digest(record["config"])
+    with open(os.path.join(out, "plan.json"), "w", encoding="utf-8") as fh:
+        json.dump(record, fh)
     with pytest.raises(ConfigError, match="belongs to another problem"):
         plan(resume_config(out), resume=True)
 
@@ -261,3 +269,29 @@ def test_run_directory_files_follow_the_umask_not_0600(tmp_path):
 
     atomic_write(str(tmp_path / "a.txt"), "x")
     assert os.stat(tmp_path / "a.txt").st_mode & 0o777 == 0o666 & ~_UMASK
+
+
+@pytest.mark.parametrize("key, value", [("learner", "dp"), ("seed", 7), ("update", "transition"),
+                                        ("max_interactions", 1)])
+def test_an_edited_plan_json_is_refused_on_resume(tmp_path, reference, key, value):
+    out = str(tmp_path / "run")
+    shutil.copytree(reference.run_dir, out)
+    with open(os.path.join(out, "plan.json"), encoding="utf-8") as fh:
+        record = json.load(fh)
+    record["config"][key] = value
+    with open(os.path.join(out, "plan.json"), "w", encoding="utf-8") as fh:
+        json.dump(record, fh)
+    with pytest.raises(ConfigError, match="plan.json was edited after the run started") as info:
+        resume_config(out)
+    assert "\n" not in str(info.value)
+
+
+def test_a_step_1_of_another_learner_copied_in_is_refused(tmp_path, reference):
+    """Same problem, same fingerprint, another learner: its result is not this run's."""
+    other = str(tmp_path / "other")
+    plan(PlanConfig(**{**CONFIG, "learner": "dp"}, out=other))
+    out = str(tmp_path / "run")
+    shutil.copytree(reference.run_dir, out)
+    shutil.copy(os.path.join(other, STEP1_FILE), os.path.join(out, STEP1_FILE))
+    with pytest.raises(ConfigError, match=r"was learnt by 'dp', not by this run's learner"):
+        plan(resume_config(out), resume=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 
@@ -10,7 +11,7 @@ from topto import __version__
 from topto.app.options import PlanConfig, canonical_fields
 from topto.core.errors import ConfigError, read_text
 
-__all__ = ["PLAN_FILE", "PLAN_SCHEMA", "plan_record", "refuse_another_run", "resume_config"]
+__all__ = ["PLAN_FILE", "PLAN_SCHEMA", "plan_record", "config_digest", "refuse_another_run", "resume_config"]
 
 #: The run's configuration, written before any work: what ``--resume`` reads.
 PLAN_FILE = "plan.json"
@@ -33,7 +34,15 @@ def plan_record(out: str, config: PlanConfig) -> dict:
     fields["out"] = os.path.abspath(out)
     if fields["grid"] is not None:
         fields["grid"] = list(fields["grid"])
-    return {"schema": PLAN_SCHEMA, "topto_version": __version__, "config": fields}
+    return {"schema": PLAN_SCHEMA, "topto_version": __version__, "config": fields,
+            "config_digest": config_digest(fields)}
+
+
+def config_digest(fields: dict) -> str:
+    """A digest of a run's configuration as ``plan.json`` records it (``out`` aside: a run directory
+    moved elsewhere is the same run), so that a hand-edited ``plan.json`` is refused on ``--resume``."""
+    kept = {k: v for k, v in fields.items() if k != "out"}
+    return hashlib.sha256(json.dumps(kept, sort_keys=True, default=str).encode("utf-8")).hexdigest()
 
 
 def refuse_another_run(out: str, record: dict) -> None:
@@ -84,6 +93,11 @@ def resume_config(run_dir: str) -> PlanConfig:
     if schema != PLAN_SCHEMA:
         raise ConfigError(f"--resume {run_dir}: written by topto {record.get('topto_version', '?')} "
                           f"(schema {schema}); this topto reads schema {PLAN_SCHEMA}")
+    # Written by topto 0.2 and later: the configuration must be the one the runs were made with.
+    if "config_digest" in record and record["config_digest"] != config_digest(fields):
+        raise ConfigError(f"--resume {run_dir}: {PLAN_FILE} was edited after the run started (its configuration "
+                          f"no longer matches its digest); continue with the recorded configuration, or start a "
+                          f"new run with another --out")
     # Old names (``marking``, topto 0.1.0) are read as their option's (``update``).
     fields = canonical_fields(fields, f"--resume {run_dir}: {PLAN_FILE}")
     known = {f.name for f in dataclasses.fields(PlanConfig)}

@@ -121,8 +121,6 @@ def load_learned(file: str, fingerprint: str, learner, state_file: str | None = 
             problem or learner, or its learner's state could not be saved.
     """
     meta, arrays = _load(file, fingerprint, "learned")
-    # The learner's registry name is in plan.json, which resume checked; a plugin's
-    # LearnResult.learner may differ from it (an alias), so it is not compared here.
     try:
         fields = {f.name for f in dataclasses.fields(_learn_result())} - {"state"}
         values = dict(meta["result"])
@@ -136,6 +134,11 @@ def load_learned(file: str, fingerprint: str, learner, state_file: str | None = 
         result = _learn_result()(**values, **{k: arrays[k] for k in _RESULT_ARRAYS})
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"{file} holds no learning result of learner '{learner.name}' ({exc})") from None
+    # A result records the learner that made it (its own name, whatever the registry calls it):
+    # one of another learner copied in (same problem, same fingerprint) is not this run's.
+    if result.learner != learner.name:
+        raise ConfigError(f"{file} was learnt by '{_one_line(str(result.learner), 40)}', not by this run's "
+                          f"learner '{learner.name}': the run directory was edited")
     if state_file is not None:
         meta, arrays = _load(state_file, fingerprint, "state")
     state = _decode(meta.get("state"), arrays, learner, state_file or file)
