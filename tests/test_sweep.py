@@ -84,7 +84,7 @@ def test_a_failing_case_is_recorded_and_the_others_run(tmp_path):
     file.write_text('[axes]\nseed = [0, 1]\n[fixed]\nplant = "pinocchio"\ngrid = "60x80"\n'
                     '[[case]]\nplant = "pinocchio"\ngrid = "3x2"\n')
     result = CliRunner().invoke(app, ["sweep", str(file), "--out", str(tmp_path / "out"), "--workers", "0"])
-    assert result.exit_code == 0, result.output
+    assert result.exit_code == 1, result.output          # a case failed: the sweep says so in its status
     rows = list(_table(str(tmp_path / "out")).values())
     assert [r["status"] for r in rows] == ["violation-free", "violation-free", "failed"]
     assert "no action leaves the start state" in rows[2]["error"]
@@ -207,3 +207,17 @@ def test_an_unwritable_sweep_folder_is_one_line(tmp_path, sweep_file):
     result = CliRunner().invoke(app, ["sweep", sweep_file, "--out", str(tmp_path / "afile" / "out")])
     lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
     assert result.exit_code == 2 and len(lines) == 1 and "cannot create the sweep folder" in lines[0]
+
+
+def test_a_sweep_of_too_many_cases_is_refused_before_anything_runs(tmp_path):
+    file = tmp_path / "big.toml"
+    file.write_text("[axes]\nseed = [" + ", ".join(map(str, range(100))) + "]\n"
+                    'grid = ["60x60", "60x61", "60x62", "60x63", "60x64", "60x65", "60x66", "60x67", "60x68", "60x69",'
+                    ' "61x60", "61x61", "61x62", "61x63", "61x64", "61x65", "61x66", "61x67", "61x68", "61x69"]\n'
+                    "torque_margin = [0.0, 0.01, 0.02, 0.03, 0.04]\n")
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["sweep", str(file), "--out", str(out), "--workers", "0"])
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert result.exit_code == 2 and len(lines) == 1, result.stderr
+    assert "10000 cases (100 seed × 20 grid × 5 torque_margin)" in lines[0] and "--max-cases 1000" in lines[0]
+    assert "GB of run directories" in lines[0] and not out.exists()

@@ -279,14 +279,17 @@ def sweep(
     workers: int = typer.Option(1, help="Local worker processes (0: run the cases here, one after another)."),
     scheduler: Optional[str] = typer.Option(
         None, help="Dask scheduler address (e.g. tcp://127.0.0.1:8786): run the cases there."),
+    max_cases: int = typer.Option(1000, "--max-cases", help="Refuse a sweep of more cases than this."),
 ):
     """Run many plans — the product of the sweep file's axes — and tabulate them in one
-    results.csv; running it again resumes (finished cases are kept)."""
+    results.csv; running it again resumes (finished cases are kept). Exit status 1 when a
+    case failed (every other case still ran)."""
     from rich.live import Live
 
     from topto.app.sweep import FINISHED, load_sweep, prepare_out, run_sweep
+    from topto.core.checks import check_number
 
-    cases = load_sweep(file)
+    cases = load_sweep(file, max_cases=check_number(max_cases, "--max-cases", 1, integer=True))
     prepare_out(out_dir)
     where = f"Dask at {scheduler}" if scheduler else (f"{workers} worker(s)" if workers else "this process")
     err.print(f"topto sweep: {len(cases.cases)} cases on {where} into {out_dir}", markup=False)
@@ -310,6 +313,8 @@ def sweep(
     for r in failed:
         err.print(f"failed: {r.get('error') or r.get('status')}", markup=False)
     out.print(os.path.join(out_dir, "results.csv"), markup=False)
+    if failed:
+        raise typer.Exit(1)
 
 
 @app.command("sweep-report")

@@ -32,6 +32,7 @@ import hashlib
 import io
 import itertools
 import json
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -80,7 +81,13 @@ def _entry(file: str, where: str, message: str) -> ConfigError:
     return ConfigError(f"{file}: {where}: {message}")
 
 
-def load_sweep(file: str, registry=None) -> Sweep:
+#: Most cases a sweep runs unless told otherwise (``--max-cases``): a few axes multiply fast.
+DEFAULT_MAX_CASES = 1000
+#: What one case's run directory takes on disk, at least [MB] (CSV files, checkpoints; more with many runs).
+CASE_MB = 1.0
+
+
+def load_sweep(file: str, registry=None, *, max_cases: int = DEFAULT_MAX_CASES) -> Sweep:
     """Read and check a sweep file; every entry is checked before anything runs.
 
     Raises:
@@ -123,6 +130,12 @@ def load_sweep(file: str, registry=None) -> Sweep:
         if key == "path":
             items = _expand_paths(file, base, items)
         values[key] = items
+    count = (math.prod(len(v) for v in values.values()) if values else 0) + len(explicit)
+    if count > max_cases:
+        shape = " × ".join([f"{len(v)} {k}" for k, v in values.items()] + ([f"+ {len(explicit)} [[case]]"]
+                                                                              if explicit else []))
+        raise ConfigError(f"{file}: {count} cases ({shape}), at least {count * CASE_MB / 1e3:.3g} GB of run "
+                          f"directories: more than --max-cases {max_cases}; raise it if that is meant")
     cases = [dict(zip(values, combo, strict=False)) for combo in itertools.product(*values.values())] if values else []
     cases = [{**fixed, **c} for c in cases]
     explicit = [{k.replace("-", "_"): v for k, v in c.items()} for c in explicit]
