@@ -334,3 +334,14 @@ def test_a_plan_json_grid_that_is_not_a_list_is_one_line(tmp_path):
 
 def test_servo_sim_port_out_of_range_is_one_line():
     _one_line_error(topto("servo-sim", "--port", "70000", "--duration", "0"), ["70000"])
+
+
+@pytest.mark.parametrize("option, value, fragment", [
+    ("--gear-ratio", "0", "gear ratio must be a number in (0, 1e+06], got 0.0"),
+    ("--gear-ratio", "nan", "gear ratio must be a number in (0, 1e+06], got nan"),
+    ("--gear-ratio", "-1", "gear ratio must be a number in (0, 1e+06], got -1.0"),
+    ("--counts-per-rev", "0", "counts per rev must be an integer in [1, 2147483648], got 0"),
+    ("--trip", "0.5", "trip must be a number in [1, 100] × the torque limit, got 0.5"),
+])
+def test_servo_sim_drive_settings_out_of_range_are_one_line(option, value, fragment):
+    _one_line_error(topto("servo-sim", option, value, "--duration", "0"), [f"drive simulator: {fragment}"])

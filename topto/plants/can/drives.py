@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from topto.core.checks import check_number
 from topto.plants.can import cia402 as C
 from topto.plants.servo import ServoPlant
 from topto.robots.robot import inverse_dynamics
@@ -460,6 +461,10 @@ def start_drives(channel: str, robot, simulate: str, *, mismatch, torque_limit, 
     if simulate not in BACKING_PLANTS:
         raise ConfigError(f"the drive simulator needs a simulated plant (mujoco, pybullet, pinocchio), "
                           f"got {simulate!r}")
+    where = "drive simulator: "
+    gear_ratio = [check_number(g, "gear ratio", 0, 1e6, lo_open=True, where=where) for g in gear_ratio]
+    counts_per_rev = check_number(counts_per_rev, "counts per rev", 1, 2 ** 31, integer=True, where=where)
+    trip = check_number(trip, "trip", 1, 100, unit="× the torque limit", where=where)
     parsed = []
     for item in ([faults] if isinstance(faults, str) else list(faults)):
         try:
