@@ -221,3 +221,27 @@ def test_a_sweep_of_too_many_cases_is_refused_before_anything_runs(tmp_path):
     assert result.exit_code == 2 and len(lines) == 1, result.stderr
     assert "10000 cases (100 seed × 20 grid × 5 torque_margin)" in lines[0] and "--max-cases 1000" in lines[0]
     assert "GB of run directories" in lines[0] and not out.exists()
+
+
+def test_kill_9_of_the_sweep_leaves_no_worker_running(sweep_file, tmp_path):
+    psutil = pytest.importorskip("psutil")
+    proc = subprocess.Popen([sys.executable, "-m", "topto.app.cli", "sweep", sweep_file, "--out",
+                             str(tmp_path / "out"), "--workers", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        main = psutil.Process(proc.pid)
+        end = time.monotonic() + 120
+        workers = []
+        while len(workers) < 2:            # the event: both pool workers exist (they run cases at once)
+            assert proc.poll() is None and time.monotonic() < end, "the pool never started"
+            workers = [p for p in main.children(recursive=True) if "multiprocessing" in " ".join(p.cmdline())]
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)   # the sweep's process only, not its process group
+        proc.wait()
+        gone, alive = psutil.wait_procs(workers, timeout=10)
+        assert not alive, f"workers still running 10 s after the sweep was killed: {[p.pid for p in alive]}"
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass

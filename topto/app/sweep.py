@@ -329,9 +329,9 @@ def _run_pool(sweep, folders, todo, workers, count, update, finished) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     # spawn: a fresh interpreter per worker, as on a cluster (no state forked from this one).
-    # Workers ignore Ctrl-C: the sweep's process decides, and stops them.
+    # Workers ignore Ctrl-C and die with the sweep's process (see _worker_start).
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_ignore_sigint)
+                               initializer=_worker_start, initargs=(os.getpid(),))
     try:
         futures = {pool.submit(run_case, sweep.cases[k], folders[k]): k for k in todo}
         count["running"] = min(workers, len(todo))
@@ -348,10 +348,19 @@ def _run_pool(sweep, folders, todo, workers, count, update, finished) -> None:
     pool.shutdown()
 
 
-def _ignore_sigint() -> None:
+def _worker_start(parent: int) -> None:
+    """A pool worker: it ignores Ctrl-C (the sweep's process decides) and dies with that process,
+    so a ``kill -9`` of the sweep leaves no worker running its queued cases."""
+    import ctypes
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:     # Linux: the kernel kills this worker when its parent dies (PR_SET_PDEATHSIG = 1)
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:   # the sweep died before the line above took effect
+        os._exit(1)
 
 
 def _run_dask(sweep, folders, todo, scheduler, count, update, finished) -> None:
