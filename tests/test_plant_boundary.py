@@ -111,3 +111,51 @@ def test_random_limits_and_grids_never_send_anything_over_a_limit(registry, tmp_
          max_interactions=3)
     # The learnt trajectories are within the limits by construction, so the gate never had to refuse.
     assert received
+
+
+def test_a_dense_cam_export_is_planned_within_the_limits_at_every_instant(tmp_path):
+    """A smooth 5000-waypoint joint path, 6 decimals as a CAM export writes it: the curvature of
+    its spline oscillates inside grid segments, and the learnt trajectory stays within the
+    limits sampled at 10 µs (it passed the acceleration limit by 7.5% between samples before)."""
+    import math
+
+    from topto.core.constraints import KinematicConstraints
+    from topto.core.problem import build_problem
+    from topto.learners.dp import DPLearner
+    from topto.paths.joint_file import joint_path
+    from topto.robots.limits import resolve_limits
+    from topto.robots.robot import load_robot
+
+    rows = ["joint1,joint2,joint3,joint4,joint5,joint6"]
+    for k in range(5000):
+        t = k / 4999
+        rows.append(",".join(f"{v:.6f}" for v in (0.5 * math.sin(2 * math.pi * t), 0.3 * t, 0.2 * t, 0.0, 0.4 * t,
+                                                   0.0)))
+    file = tmp_path / "cam.csv"
+    file.write_text("\n".join(rows) + "\n")
+    robot = load_robot("topto6")
+    limits = resolve_limits(robot)
+    path = joint_path(robot, file=str(file))
+    problem = build_problem(KinematicConstraints(path, limits["velocity"], limits["acceleration"]),
+                            *path.default_grid)
+    sample = DPLearner().learn(problem).trajectory(problem, path).sample(1e-5)
+    assert np.max(np.abs(sample.qdd) / limits["acceleration"]) <= 1.0
+    assert np.max(np.abs(sample.qd) / limits["velocity"]) <= 1.0
+
+
+def test_the_gate_checks_a_closed_loop_servo_at_its_physics_rate():
+    from topto.plants.context import PlantContext
+    from topto.plants.mismatch import load_profile
+    from topto.plants.mujoco_plant import MujocoPlant
+    from topto.plants.wrappers import wrap
+    from topto.robots.limits import resolve_limits
+    from topto.robots.robot import load_robot
+
+    robot = load_robot("topto6")
+    limits = resolve_limits(robot)
+    context = PlantContext(robot, 1e-3, 0, limits["torque"], limits["velocity"], limits["acceleration"],
+                           load_profile("none"))
+    with wrap(MujocoPlant.from_context(context), context) as closed:
+        assert closed.period == pytest.approx(2.5e-4)          # 4 physics steps per control period
+    with wrap(MujocoPlant.from_context(context, tracking="ideal"), context) as ideal:
+        assert ideal.period == pytest.approx(1e-3)

@@ -66,6 +66,15 @@ class Plant(abc.ABC):
         so that a resumed loop measures what an uninterrupted one would (default: nothing)."""
 
     @property
+    def reference_period(self) -> float:
+        """Finest period at which the plant reads the trajectory [s] (default: its control period).
+
+        A plant whose servo interpolates the reference between control samples (a simulated drive
+        at its physics rate) says so here: the safety gate checks the trajectory at this period.
+        """
+        return self.control_period
+
+    @property
     def max_sample_gap(self) -> float:
         """Longest time between two measured samples the plant may return [s]
         (default 5 control periods); topto refuses a measurement with a longer gap."""

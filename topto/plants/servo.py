@@ -122,6 +122,11 @@ class ServoPlant(SimulatedPlant):
         """Physics step [s]."""
         return self.control_period / self.substeps
 
+    @property
+    def reference_period(self) -> float:
+        """The closed-loop servo reads the reference at every physics step."""
+        return self.timestep if self.tracking == "closed-loop" else self.control_period
+
     def gains(self, q0) -> tuple[np.ndarray, np.ndarray]:
         """Servo gains ``(K_p [N·m/rad], K_d [N·m·s/rad])`` per joint at configuration ``q0``."""
         import pinocchio as pin

@@ -1,8 +1,8 @@
 """What every plant gets, whatever it is: wrappers applied once, by topto, around the plant.
 
 - :class:`SafetyGate`: nothing over a joint position, velocity or acceleration limit
-  is ever sent (the trajectory is checked at the plant's own control period, never
-  coarser than 1 ms), and a measurement that does not observe the whole run (samples
+  is ever sent (the trajectory is checked at the finest period the plant reads it,
+  :attr:`~topto.plants.base.Plant.reference_period`, never coarser than 1 ms), and a measurement that does not observe the whole run (samples
   missing, a gap, the wrong joints) is refused.
 - :class:`TorqueTrip`: a run whose measured torque passes ``torque_trip`` × the
   limit is cut off at that sample (:class:`~topto.core.errors.DriveFault` of kind
@@ -47,6 +47,10 @@ class PlantWrapper(Plant):
         return self.inner.max_sample_gap
 
     @property
+    def reference_period(self) -> float:
+        return self.inner.reference_period
+
+    @property
     def unwrapped(self) -> Plant:
         """The plant under every wrapper."""
         inner = self.inner
@@ -86,8 +90,8 @@ class SafetyGate(PlantWrapper):
 
     @property
     def period(self) -> float:
-        """Period of the check [s]: the plant's own, never coarser than 1 ms."""
-        return min(self.inner.control_period, GATE_PERIOD, self.context.control_period)
+        """Period of the check [s]: the finest at which the plant reads the trajectory, never coarser than 1 ms."""
+        return min(self.inner.reference_period, GATE_PERIOD, self.context.control_period)
 
     def check(self, trajectory: Trajectory) -> None:
         """Raise SafetyError if ``trajectory`` must not be sent (or ConfigError if it is absurdly long)."""
