@@ -2,8 +2,9 @@
 
 - :class:`SafetyGate`: nothing over a joint position, velocity or acceleration limit
   is ever sent (the trajectory is checked at the finest period the plant reads it,
-  :attr:`~topto.plants.base.Plant.reference_period`, never coarser than 1 ms), and a measurement that does not observe the whole run (samples
-  missing, a gap, the wrong joints) is refused.
+  :attr:`~topto.plants.base.Plant.reference_period`, never coarser than 1 ms), and a
+  measurement that does not observe the whole run (samples missing, a gap, the wrong
+  joints) is refused.
 - :class:`TorqueTrip`: a run whose measured torque passes ``torque_trip`` × the
   limit is cut off at that sample (:class:`~topto.core.errors.DriveFault` of kind
   ``over-torque``, with the samples up to it), for every plant the same. Plants
