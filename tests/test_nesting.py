@@ -1,4 +1,5 @@
-"""Deeply nested JSON and TOML, in every file topto reads, is answered in one line (no RecursionError)."""
+"""Deeply nested JSON and TOML in every file topto reads, and a run directory whose figures
+cannot be written, are answered in one line (no traceback)."""
 
 from __future__ import annotations
 
@@ -62,3 +63,11 @@ def test_a_deep_file_in_a_run_directory(tmp_path, run_dir, name, command):
     args = ("plan", "--resume", str(copy)) if command == "plan" else ("report", str(copy))
     _one_line(_topto(*args))
     assert json.loads((run_dir / "summary.json").read_text())["final"]["status"]      # the original is untouched
+
+
+def test_report_where_a_figure_name_is_taken_by_a_folder_is_one_line(tmp_path, run_dir):
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    (copy / "phase_plane.png").mkdir()
+    _one_line(_topto("report", str(copy)), "cannot write the figures", "Is a directory")
+    assert not [p for p in copy.iterdir() if ".tmp." in p.name]        # no half-written figure left

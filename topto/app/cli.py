@@ -344,6 +344,9 @@ def report(run_dir: str = typer.Argument(..., help="A run directory of topto pla
         # not JSON, a key or a column missing) is answered in one line, not from deep in the drawing.
         raise ConfigError(f"cannot draw the figures of {run_dir}: a file of the run directory is damaged "
                           f"({type(exc).__name__}: {first_line(exc)})") from None
+    except OSError as exc:          # read-only, full, or a figure's name taken by a folder
+        raise ConfigError(f"cannot write the figures of {run_dir}: {exc.strerror or exc} "
+                          f"({exc.filename2 or exc.filename})") from None
     for file in files:
         out.print(file, markup=False)
 

@@ -149,7 +149,11 @@ def _save(fig, run_dir: str, name: str) -> str:
     target = os.path.join(run_dir, name)
     tmp = target + ".tmp.png"
     fig.tight_layout()
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, target)
+    try:
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, target)
+    finally:
+        plt.close(fig)
+        if os.path.exists(tmp):          # the figure could not take its place: leave nothing behind
+            os.unlink(tmp)
     return target
