@@ -340,7 +340,7 @@ def check_config(config: PlanConfig) -> None:
     Raises:
         ConfigError: one line naming the option and the bad value.
     """
-    from topto.core.problem import check_grid_fits
+    from topto.core.problem import check_grid_fits, parse_grid
 
     for name, spec in OPTIONS.items():
         value = getattr(config, name)
@@ -353,6 +353,7 @@ def check_config(config: PlanConfig) -> None:
         elif spec.kind == "grid":
             if not accepts(("two integers",), value):
                 raise ConfigError(f"grid must be two integers N x M, got {value!r}")
+            parse_grid(f"{value[0]}x{value[1]}")      # the same sizes as --grid accepts
             check_grid_fits(*value)
         elif spec.kind == "choice":
             if value not in spec.choices:

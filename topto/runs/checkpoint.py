@@ -396,9 +396,14 @@ def read_committed(folder: str, grid_shape) -> dict:
         with open(os.path.join(folder, RECORD_FILE), encoding="utf-8") as fh:
             record = json.load(fh)
         with np.load(os.path.join(folder, RUN_FILE), allow_pickle=False) as z:
-            measurement = Measurement(z["t"], z["q"], z["tau"], json.loads(str(z["info"])))
+            info = json.loads(str(z["info"]))
+            if not isinstance(record, dict) or not isinstance(info, dict):
+                raise ValueError("record.json and the measurement's info must be JSON objects")
+            measurement = Measurement(z["t"], z["q"], z["tau"], info)
             violations = Violations(z["ratio"], z["over"], z["segment"])
             cells = z["marked"]
+            if cells.dtype.kind not in "iu":
+                raise ValueError(f"marked states are {cells.dtype} numbers, not grid indices")
     except (OSError, ValueError, KeyError, TypeError, EOFError, RecursionError, zipfile.BadZipFile) as exc:
         raise ConfigError(f"{folder}: cannot read the run ({type(exc).__name__}: {exc}); "
                           f"the run directory was edited") from None

@@ -67,9 +67,11 @@ def read_earlier(out: str, digest: str, learner, problem: PhaseProblem, path: Pa
     try:
         with open(os.path.join(out, "summary.json"), encoding="utf-8") as fh:
             old = json.load(fh)
-        created, resumed = old.get("created"), list(old.get("resumed") or [])
-        baselines = {k: v for k, v in (old.get("baselines") or {}).items()
-                     if isinstance(v, dict) and v.get("executed")}
+        # What summary.json adds to the runs is bookkeeping: a field edited out of shape is dropped.
+        created = old.get("created") if isinstance(old.get("created"), str) else None
+        resumed = old.get("resumed") if isinstance(old.get("resumed"), list) else []
+        found = old.get("baselines") if isinstance(old.get("baselines"), dict) else {}
+        baselines = {k: v for k, v in found.items() if isinstance(v, dict) and v.get("executed")}
     except (OSError, ValueError, AttributeError, RecursionError):
         created, resumed, baselines = None, [], {}
     return Earlier(step1, runs, created, resumed, baselines)

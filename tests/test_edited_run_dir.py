@@ -1,0 +1,71 @@
+"""Run-directory files edited out of shape are answered in one line on --resume (or ignored
+where they only keep bookkeeping), never a traceback."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from topto.app.cli import app
+from topto.app.plan_record import config_digest
+
+
+def _topto(*args):
+    return CliRunner().invoke(app, list(args))
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "run"
+    result = _topto("plan", "--learner", "dp", "--path", "cosine", "--grid", "60x60", "--max-interactions", "3",
+                    "--no-figures", "--out", str(out))
+    assert result.exit_code == 0, result.output
+    assert (out / "interactions" / "001").is_dir()         # a relearn: the resume has runs to read
+    return out
+
+
+def _edit_npz(folder, **changes):
+    file = folder / "interactions" / "000" / "run.npz"
+    with np.load(file, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    np.savez(file, **{**arrays, **changes})
+
+
+def _plan_grid(folder, grid):
+    record = json.loads((folder / "plan.json").read_text())
+    record["config"]["grid"] = grid
+    record["config_digest"] = config_digest(record["config"])      # edited consistently
+    (folder / "plan.json").write_text(json.dumps(record))
+
+
+@pytest.mark.parametrize("edit, fragment", [
+    (lambda d: _edit_npz(d, marked=np.zeros((1, 2))), "marked states are float64 numbers, not grid indices"),
+    (lambda d: _edit_npz(d, info=np.array("[1, 2]")), "must be JSON objects"),
+    (lambda d: _plan_grid(d, [1, 1]), "grid 1x1 is too small"),
+])
+def test_an_edited_file_is_one_line(tmp_path, run_dir, edit, fragment):
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    edit(copy)
+    result = _topto("plan", "--resume", str(copy), "--no-figures")
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert result.exit_code == 2 and len(lines) == 1 and fragment in lines[0], result.stderr
+    assert "Traceback" not in result.output
+
+
+@pytest.mark.parametrize("key, value", [("resumed", 5), ("created", [1]), ("baselines", "x")])
+def test_summary_bookkeeping_edited_out_of_shape_is_dropped(tmp_path, run_dir, key, value):
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    summary = json.loads((copy / "summary.json").read_text())
+    summary[key] = value
+    (copy / "summary.json").write_text(json.dumps(summary))
+    result = _topto("plan", "--resume", str(copy), "--no-figures", "--json")
+    assert result.exit_code == 0, result.output
+    after = json.loads(result.stdout)
+    assert after["final"] == {**summary["final"], **{k: after["final"][k] for k in after["final"] if k.endswith("_s")}}
+    assert isinstance(after["resumed"], list) and isinstance(after["created"], str)
