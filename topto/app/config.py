@@ -34,10 +34,8 @@ Options given on the command line override the file.
 
 from __future__ import annotations
 
-import tomllib
-
 from topto.app.options import OPTIONS, accepts, canonical_fields, value_kinds
-from topto.core.errors import ConfigError, read_text
+from topto.core.errors import ConfigError, parse_toml, read_text
 
 __all__ = ["load_config", "check_plan_fields", "CONFIG_KEYS", "TABLES", "PLAN_FIELDS"]
 
@@ -60,12 +58,7 @@ def load_config(file: str) -> dict:
     from topto.core.problem import parse_grid
 
     text = read_text(file, "config file", ConfigError)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{file}: malformed TOML: {exc}") from None
-    except RecursionError:
-        raise ConfigError(f"{file}: malformed TOML: nested too deeply") from None
+    data = parse_toml(text, file)
     out: dict = {}
     for raw_key, value in data.items():
         key = raw_key.replace("-", "_")

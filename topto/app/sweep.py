@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from topto.core.checks import check_number
-from topto.core.errors import ConfigError, Interrupted, ToptoError, first_line, read_text
+from topto.core.errors import ConfigError, Interrupted, ToptoError, first_line, parse_toml, read_text
 from topto.core.files import atomic_write, write_json
 
 __all__ = ["Sweep", "load_sweep", "run_sweep", "run_case", "RESULT_COLUMNS", "read_results", "figures_by_case"]
@@ -93,18 +93,11 @@ def load_sweep(file: str, registry=None, *, max_cases: int = DEFAULT_MAX_CASES) 
     Raises:
         ConfigError: one line naming the file, the entry and what is wrong with it.
     """
-    import tomllib
-
     from topto.app.options import ALIASES
     from topto.app.plan import PlanConfig
 
     text = read_text(file, "sweep file", ConfigError)
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{file}: malformed TOML ({exc})") from None
-    except RecursionError:
-        raise ConfigError(f"{file}: malformed TOML (nested too deeply)") from None
+    doc = parse_toml(text, file)
     unknown = sorted(set(doc) - {"axes", "fixed", "case"})
     if unknown:
         raise ConfigError(f"{file}: unknown table {unknown[0]!r} (a sweep has [axes], [fixed] and [[case]])")

@@ -21,6 +21,7 @@ __all__ = [
     "BackendMissingError",
     "first_line",
     "read_text",
+    "parse_toml",
 ]
 
 
@@ -139,3 +140,22 @@ def read_text(path: str, what: str, error: type[ToptoError]) -> str:
             return fh.read().removeprefix("\ufeff")
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"cannot read {what} {path}: {exc}") from None
+
+
+def parse_toml(text: str, where: str, error: type[ToptoError] = ConfigError) -> dict:
+    """The table of a TOML document; ``error`` in one line, ``{where}: malformed TOML (…)``,
+    when it is not TOML or nests too deeply for the parser.
+
+    Args:
+        text: The document.
+        where: Its name in the message (a file name, ``mismatch profile FILE``).
+        error: The ToptoError subclass to raise.
+    """
+    import tomllib
+
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{where}: malformed TOML ({exc})") from None
+    except RecursionError:
+        raise error(f"{where}: malformed TOML (nested too deeply)") from None

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from topto.core.checks import check_number, is_number
-from topto.core.errors import ConfigError, UnknownNameError, read_text
+from topto.core.errors import ConfigError, UnknownNameError, parse_toml, read_text
 
 __all__ = ["MismatchProfile", "Perturbation", "PROFILES", "load_profile", "PAYLOAD_RADIUS", "perturbed_model"]
 
@@ -242,15 +242,8 @@ def load_profile(name_or_file) -> MismatchProfile:
         return PROFILES[text]
     if not (text.lower().endswith(".toml") or os.sep in text or os.path.exists(text)):
         raise UnknownNameError("mismatch profile", text, sorted(PROFILES))
-    import tomllib
-
     body = read_text(text, "mismatch profile file", ConfigError)
-    try:
-        table = tomllib.loads(body)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"mismatch profile {text}: malformed TOML ({exc})") from None
-    except RecursionError:
-        raise ConfigError(f"mismatch profile {text}: malformed TOML (nested too deeply)") from None
+    table = parse_toml(body, f"mismatch profile {text}")
     if "mismatch" in table:
         if not isinstance(table["mismatch"], dict):
             raise ConfigError(f"mismatch profile {text}: [mismatch] must be a table")
