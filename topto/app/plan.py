@@ -78,8 +78,9 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     try:
         record = plan_record(out, config)
         refuse_another_run(out, record)
-        if not resume and committed_folders(out):
-            raise ConfigError(f"{out} holds {len(committed_folders(out))} complete run(s) of this configuration: "
+        complete = committed_folders(out)
+        if not resume and complete:
+            raise ConfigError(f"{out} holds {len(complete)} complete run(s) of this configuration: "
                               f"continue them with --resume {out}, or choose another --out")
         say(f"loading robot {config.robot}")
         robot = load_robot(config.robot, checked.registry)
@@ -115,7 +116,7 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
             summary["plant_model_files"] = [os.path.basename(f) for f in plant.save_model(out)]
             if earlier.runs:
                 plant.continue_after(len(earlier.runs))     # seeded noise streams go on where they were
-                recorder.restore(earlier.step1, earlier.runs)
+                recorder.restore(earlier.runs)
             method = Method(problem, learner, path, plant, checked.update, limits["torque"],
                             config.max_interactions, config.verify, config.torque_margin, config.torque_filter,
                             config.on_trip == "mark", progress, recorder)

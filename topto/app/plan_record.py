@@ -10,6 +10,7 @@ import os
 from topto import __version__
 from topto.app.options import PlanConfig, canonical_fields
 from topto.core.errors import ConfigError, read_text
+from topto.runs.summary import SUMMARY_SCHEMA, now
 
 __all__ = ["PLAN_FILE", "PLAN_SCHEMA", "plan_record", "config_digest", "refuse_another_run", "resume_config"]
 
@@ -121,8 +122,6 @@ def resume_config(run_dir: str) -> PlanConfig:
 def summary_header(config: PlanConfig, robot, path_name: str, path_file: str | None, profile, learner, update,
                    problem, warm_s: float, limits: dict) -> dict:
     """``summary.json`` before step 1: the configuration as resolved (step 1 and the runs follow)."""
-    from topto.runs.summary import SUMMARY_SCHEMA, now
-
     return {
         "schema": SUMMARY_SCHEMA,
         "topto_version": __version__,

@@ -54,6 +54,8 @@ class Recorder(Observer):
         self.on_interaction = on_interaction or (lambda record: None)
         self._say = say or (lambda message: None)
         self.step1_saved = step1_saved
+        #: Run 0 when an earlier session made it (its record is step 1's ``execution``).
+        self.first_run: Run | None = None
 
     def say(self, message: str) -> None:
         self._say(message)
@@ -79,24 +81,19 @@ class Recorder(Observer):
         trajectory = learned.trajectory(self.problem, self.path)
         check_sample_count(trajectory, self.robot.dof, self.period)      # tiny limits: refuse before sampling
         sample = trajectory.sample(self.period)
-        execution = (self.summary.get("step1") or {}).get("execution")      # read back on resume
         self.summary["step1"] = step1_record(learned, sample, self.limits)
-        if execution is not None:
-            self.summary["step1"]["execution"] = execution
+        if self.first_run is not None:                  # run 0 was made by an earlier session
+            self.summary["step1"]["execution"] = step1_execution(self.first_run, names,
+                                                                 self.summary.get("plant_info"))
         write_csv(self.file("trajectory.csv"), trajectory_columns(sample), names)
         atomic_write(self.file("robot.urdf"), self.robot.urdf_xml)
         self.write_summary()
 
-    def restore(self, step1: LearnResult, runs: list[Run]) -> None:
-        """Take step 1 and the complete runs of an earlier session as this session's own."""
-        trajectory = step1.trajectory(self.problem, self.path)
-        check_sample_count(trajectory, self.robot.dof, self.period)
-        sample = trajectory.sample(self.period)
-        self.summary["step1"] = step1_record(step1, sample, self.limits)
+    def restore(self, runs: list[Run]) -> None:
+        """Take the complete runs of an earlier session as this session's own (``summary.json``
+        is written with step 1, which the method reports next)."""
         self.summary["interactions"] = [run_record(run) for run in runs]
-        self.summary["step1"]["execution"] = step1_execution(runs[0], self.robot.joint_names,
-                                                             self.summary.get("plant_info"))
-        self.write_summary()
+        self.first_run = runs[0]
 
     def run_finished(self, run: Run) -> None:
         """Commit the run's folder (all its files, or none after a crash), then the summary."""
