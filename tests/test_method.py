@@ -78,6 +78,33 @@ class Slower(Update):
         return Change(constraints=self.constraints)
 
 
+class CosineCase:
+    """The cosine path of topto6 on a 120×120 grid with the torque limits TORQUE, run on the
+    Pinocchio plant through the wrappers: what the method tests below share."""
+
+    def __init__(self):
+        robot = load_robot("topto6")
+        self.limits = resolve_limits(robot, torque=TORQUE)
+        self.path = cosine(robot)
+        self.problem = build_problem(KinematicConstraints(self.path, self.limits["velocity"],
+                                                          self.limits["acceleration"]), 120, 120)
+        self.robot = robot
+
+    def method(self, update, max_runs: int, observer, mismatch: str = "default"):
+        """A Method on this case and its (wrapped, still open) plant."""
+        limits = self.limits
+        context = PlantContext(self.robot, 1e-3, 0, limits["torque"], limits["velocity"], limits["acceleration"],
+                               load_profile(mismatch))
+        plant = wrap(PinocchioPlant.from_context(context), context)
+        return Method(self.problem, DPLearner(), self.path, plant, update, limits["torque"], max_runs=max_runs,
+                      observer=observer), plant
+
+
+@pytest.fixture(scope="module")
+def case():
+    return CosineCase()
+
+
 class Collect(Observer):
     def __init__(self):
         self.runs = []
@@ -86,17 +113,11 @@ class Collect(Observer):
         self.runs.append(run)
 
 
-def test_an_update_can_replace_the_constraint_rows_and_the_method_relearns_on_them():
-    robot = load_robot("topto6")
-    limits = resolve_limits(robot, torque=TORQUE)
-    path = cosine(robot)
-    problem = build_problem(KinematicConstraints(path, limits["velocity"], limits["acceleration"]), 120, 120)
-    context = PlantContext(robot, 1e-3, 0, limits["torque"], limits["velocity"], limits["acceleration"],
-                           load_profile("none"))
-    seen = Collect()
-    with wrap(PinocchioPlant.from_context(context), context) as plant:
-        outcome = Method(problem, DPLearner(), path, plant, Slower(path, limits), limits["torque"], max_runs=2,
-                         observer=seen).run()
+def test_an_update_can_replace_the_constraint_rows_and_the_method_relearns_on_them(case):
+    limits, seen = case.limits, Collect()
+    method, plant = case.method(Slower(case.path, limits), 2, seen, mismatch="none")
+    with plant:
+        outcome = method.run()
     assert [run.k for run in seen.runs] == [0, 1] and outcome.status in ("max-interactions", "violation-free")
     first, second = seen.runs
     assert not first.clean and not first.marked.any()
@@ -166,18 +187,9 @@ class Tighten(Update):
         return Change(marks=PaperMarking().update(problem, history).marks, constraints=rows)
 
 
-def test_resuming_after_a_change_of_rows_rebuilds_the_problem_the_runs_left():
-    robot = load_robot("topto6")
-    limits = resolve_limits(robot, torque=TORQUE)
-    path = cosine(robot)
-    problem = build_problem(KinematicConstraints(path, limits["velocity"], limits["acceleration"]), 120, 120)
-    context = PlantContext(robot, 1e-3, 0, limits["torque"], limits["velocity"], limits["acceleration"],
-                           load_profile("default"))
-
+def test_resuming_after_a_change_of_rows_rebuilds_the_problem_the_runs_left(case):
     def method(observer):
-        plant = wrap(PinocchioPlant.from_context(context), context)
-        return Method(problem, DPLearner(), path, plant, Tighten(limits), limits["torque"], max_runs=5,
-                      observer=observer), plant
+        return case.method(Tighten(case.limits), 5, observer)
 
     whole, plant = method(Collect())
     with plant:
@@ -206,19 +218,13 @@ class Shrink(Update):
                                                        self.limits["acceleration"] * 0.85 ** len(history)))
 
 
-def test_new_rows_are_discretised_on_the_grid_of_step_1_so_what_runs_is_what_was_learnt():
-    robot = load_robot("topto6")
-    limits = resolve_limits(robot, torque=TORQUE)
-    path = cosine(robot)
-    problem = build_problem(KinematicConstraints(path, limits["velocity"], limits["acceleration"]), 120, 120)
-    context = PlantContext(robot, 1e-3, 0, limits["torque"], limits["velocity"], limits["acceleration"],
-                           load_profile("default"))
+def test_new_rows_are_discretised_on_the_grid_of_step_1_so_what_runs_is_what_was_learnt(case):
     seen = Collect()
-    with wrap(PinocchioPlant.from_context(context), context) as plant:
-        outcome = Method(problem, DPLearner(), path, plant, Shrink(limits), limits["torque"], max_runs=3,
-                         observer=seen).run()
+    method, plant = case.method(Shrink(case.limits), 3, seen)
+    with plant:
+        outcome = method.run()
     assert outcome.status in ("violation-free", "max-interactions") and len(seen.runs) >= 2
-    assert np.array_equal(outcome.problem.grid.sd, problem.grid.sd)
+    assert np.array_equal(outcome.problem.grid.sd, case.problem.grid.sd)
     for run in seen.runs:      # the time law executed is the one learnt (same ṡ axis)
         assert abs(run.trajectory.duration - run.learned.T) < 1e-9
 
