@@ -12,10 +12,9 @@ import os
 import re
 from dataclasses import dataclass
 
-from topto.app.options import PlanConfig, check_config
+from topto.app.options import DEFAULT_MISMATCH, PlanConfig, check_config
 from topto.core.errors import ConfigError, ToptoError, first_line
 from topto.core.path import Path
-from topto.core.problem import check_grid_fits
 from topto.learners.base import Learner, learner_keywords
 from topto.plants.base import Plant
 from topto.plants.context import PlantContext
@@ -23,11 +22,9 @@ from topto.plants.mismatch import load_profile
 from topto.plugins import get_registry
 from topto.updates.base import Update
 
-__all__ = ["Checked", "preflight", "create", "learner_for", "plant_context", "load_path", "DEFAULT_MISMATCH",
+__all__ = ["Checked", "preflight", "create", "learner_for", "plant_context", "load_path",
            "RESERVED_PLANT_OPTIONS"]
 
-#: Mismatch profile given to plants that take one when --mismatch is not set.
-DEFAULT_MISMATCH = "default"
 #: Plant arguments set by topto itself (from the plant context), with the option that sets them.
 RESERVED_PLANT_OPTIONS = {
     "robot": "--robot", "control_period": "--control-period", "seed": "--seed", "mismatch": "--mismatch",
@@ -84,13 +81,11 @@ def preflight(config: PlanConfig, registry=None) -> Checked:
             how = "topto sets it (--out)" if key == "run_dir" else f"use {option}"
             raise ConfigError(f"'{key}' is not a plant option: {how}")
     plant = factories["plant"][1]
-    takes_mismatch = isinstance(plant, type) and issubclass(plant, Plant) and plant.takes_mismatch
+    takes_mismatch = _is(plant, Plant) and plant.takes_mismatch
     if config.mismatch is not None and not takes_mismatch:
         raise ConfigError(f"plant '{config.plant}' takes no mismatch profile (it is not simulated)")
     if takes_mismatch:
         checked.profile = load_profile(DEFAULT_MISMATCH if config.mismatch is None else config.mismatch)
-    if config.grid is not None:
-        check_grid_fits(*config.grid)
     learner = factories["learner"][1]
     if config.episodes is not None and _is(learner, Learner) and not learner.episode_cap:
         raise ConfigError(f"learner '{config.learner}' has no episode cap: drop --episodes")
