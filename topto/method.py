@@ -11,16 +11,19 @@ The method talks to the outside through an :class:`Observer` (the run directory'
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
 
-from topto.core.errors import ConfigError, LearningError, MeasurementPending, PlantError, ToptoError, first_line
+from topto.core.errors import (ConfigError, InfeasiblePath, LearningError, MeasurementPending, PlantError, ToptoError,
+                               first_line)
 from topto.core.path import Path
 from topto.core.problem import PhaseProblem, problem_on
 from topto.core.safety import SafetyError
+from topto.core.topp import time_optimal
 from topto.learners.base import Learner, LearnResult
 from topto.plants.base import Plant
 from topto.updates.base import Change, Run, Update
@@ -109,7 +112,7 @@ class Method:
         runs, problem = list(history), self.problem
         try:
             for i, earlier in enumerate(runs[:-1]):     # the problem as the earlier runs left it
-                problem = self._replayed(problem, runs[:i + 1]).with_marked(earlier.marked)
+                problem = self._replayed(problem, runs[:i + 1], runs[i + 1]).with_marked(earlier.marked)
             learned, verifying, problem = self._first(runs, problem, step1)
             while True:
                 if learned is None:          # the newest run's update: relearn on the changed problem
@@ -119,10 +122,15 @@ class Method:
                 k = len(runs)
                 say(f"run {k} on plant {self.plant.name}")
                 run = self._execute(k, learned, verifying)
-                clean = _clean_streak(runs + [run])
+                improved = None
+                if run.clean and not verifying and k + 1 < self.max_runs:
+                    improved = self._improve(problem, runs + [run])
+                clean = 0 if improved is not None else _clean_streak(runs + [run])
                 done, last = clean > self.verify, clean > self.verify or k + 1 >= self.max_runs
                 stop = None
-                if not run.stopped and not last and not run.clean:
+                if improved is not None:
+                    problem = improved
+                elif not run.stopped and not last and not run.clean:
                     try:
                         run, problem = self._update(problem, runs, run)
                     except Stop as failed:   # the run is kept all the same
@@ -136,8 +144,10 @@ class Method:
                                                           f"{run.fault}"), run, run.fault)
                 if last:
                     return Outcome("violation-free" if done else "max-interactions", runs, problem, run=run)
-                learned, verifying = (run.learned, True) if run.clean else (None, False)
-                if clean:
+                learned, verifying = (run.learned, True) if run.clean and improved is None else (None, False)
+                if improved is not None:
+                    say(f"run {k} was clean; update '{self.update.name}' expects a faster trajectory")
+                elif clean:
                     say(f"verifying the trajectory of run {k - clean + 1} ({clean} of {self.verify + 1} clean)")
         except Stop as stop:
             return Outcome(stop.status, runs, problem, stop.error, stop.run, stop.note)
@@ -155,6 +165,10 @@ class Method:
                                                       f"--max-interactions {self.max_runs})"), newest, newest.fault)
             self.observer.say(f"run {k} was stopped by the plant ({newest.fault}); running its trajectory again")
             return newest.learned, False, problem
+        if newest.clean and not newest.verification and k + 1 < self.max_runs:
+            improved = self._improve(problem, runs)
+            if improved is not None:
+                return None, False, improved
         clean = _clean_streak(runs)
         if clean > self.verify or k + 1 >= self.max_runs:
             raise Stop("violation-free" if clean > self.verify else "max-interactions", None, newest)
@@ -166,16 +180,32 @@ class Method:
         self.observer.run_updated(runs[-1])
         return None, False, problem
 
-    def _replayed(self, problem: PhaseProblem, runs: Sequence[Run]) -> PhaseProblem:
+    def _replayed(self, problem: PhaseProblem, runs: Sequence[Run], following: Run | None = None) -> PhaseProblem:
         """``problem`` with the constraint rows the update chose after ``runs[-1]`` (its marks are on
-        record): an update is a function of the history, so asking it again rebuilds its change."""
-        if runs[-1].clean or runs[-1].stopped:
+        record): an update is a function of the history, so asking it again rebuilds its change.
+        A clean run was followed by an improvement when ``following`` is a new trajectory (no repeat)."""
+        if runs[-1].stopped:
             return problem
+        if runs[-1].clean:
+            improving = following is not None and not following.verification
+            return (self._improve(problem, list(runs)) or problem) if improving else problem
         return _with_rows(problem, self._change(problem, list(runs)).constraints)
+
+    def _improve(self, problem: PhaseProblem, history: list[Run]) -> PhaseProblem | None:
+        """The problem with the update's improvement after the clean run ``history[-1]`` (None: none)."""
+        try:
+            change = self.update.improve(problem, history)
+        except ToptoError as exc:
+            raise Stop("marking-failed", ConfigError(str(exc)), history[-1], str(exc)) from None
+        if change is None or change.constraints is None:
+            return None
+        return _with_rows(problem, change.constraints)
 
     def _change(self, problem: PhaseProblem, history: list[Run]) -> Change:
         try:
             return self.update.update(problem, history)
+        except InfeasiblePath as exc:
+            raise Stop("infeasible", exc, history[-1], str(exc)) from None
         except ToptoError as exc:
             raise Stop("marking-failed", ConfigError(str(exc)), history[-1], str(exc)) from None
 
@@ -229,12 +259,20 @@ class Method:
     def _relearn(self, problem: PhaseProblem, failed: Run) -> LearnResult:
         """Learn again on the changed problem, continuing from the learner's state."""
         try:
-            learned = self.learner.learn(problem, state=failed.learned.state, progress=self.progress)
+            learned = self._refined(self.learner.learn(problem, state=failed.learned.state, progress=self.progress),
+                                    problem)
             learned.trajectory(problem, self.path)
         except (ToptoError, ValueError) as exc:
             raise Stop("relearn-failed", LearningError(f"relearning after run {failed.k}: {first_line(exc)}"),
                        failed, first_line(exc)) from None
         return learned
+
+    def _refined(self, learned: LearnResult, problem: PhaseProblem) -> LearnResult:
+        """``learned`` with the continuous solve on the problem's rows, when the update asks for it."""
+        if not self.update.continuous or problem.constraints is None:
+            return learned
+        trajectory = time_optimal(problem.constraints, self.path)
+        return dataclasses.replace(learned, refined_s=trajectory.s, refined_sd=trajectory.sd, T=trajectory.duration)
 
 
 def _with_rows(problem: PhaseProblem, rows) -> PhaseProblem:

@@ -49,6 +49,8 @@ def register_updates(register):
              summary="the paper's state and every faster state of its column")
     register("transition", "topto.updates.marking:TransitionMarking",
              summary="an accelerating segment's end state, else its start: the transition gets gentler")
+    register("torque-map", "topto.updates.torque_map:TorqueMapUpdate",
+             summary="fit the path's torque map to every measured sample; plan on its rows, continuous in ṡ")
     register("scaled", "topto.updates.marking:ScaledMarking",
              summary="cap each violating column at ṡ/√(|τ|/τmax): velocity torques scale with ṡ²")
 

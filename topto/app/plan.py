@@ -30,7 +30,7 @@ from topto.runs.layout import lock, prepare_out
 from topto.runs.recorder import Recorder
 from topto.runs.resume import Earlier, read_earlier
 from topto.runs.summary import now
-from topto.updates.base import Run
+from topto.updates.base import Run, UpdateContext
 
 __all__ = ["PlanConfig", "PlanResult", "plan", "preflight", "resume_config", "PLAN_FILE"]
 
@@ -97,6 +97,7 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         say(f"discretising the phase plane ({grid[0]}x{grid[1]})")
         problem = build_problem(constraints, *grid)
         learner = learner_for(checked, config)
+        checked.update.prepare(UpdateContext(robot, path, limits["velocity"], limits["acceleration"], limits["torque"]))
         digest = fingerprint(problem, robot, path.derivatives(problem.grid.s)[0], limits)
         if not resume or not os.path.isfile(os.path.join(out, PLAN_FILE)):
             write_json(os.path.join(out, PLAN_FILE), record)     # what --resume will run again

@@ -23,7 +23,7 @@ import numpy as np
 
 from topto.core.constraints import LIMIT_MARGIN, KinematicConstraints, LinearRows, sdd_bounds, validate_limits
 from topto.core.errors import ConfigError, LearningError
-from topto.robots.robot import inverse_dynamics
+from topto.robots.robot import inverse_dynamics, path_torque_terms
 
 __all__ = ["TorqueConstraints", "BaselineResult", "run_baseline", "BASELINES"]
 
@@ -63,10 +63,7 @@ class TorqueConstraints(KinematicConstraints):
     def torque_terms(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(a, b, c)`` at ``s``, each ``(K, dof)``: τ = a s̈ + b ṡ² + c [N·m]."""
         q, dq, ddq = self.path.derivatives(np.asarray(s, dtype=float))
-        zero = np.zeros_like(q)
-        g = inverse_dynamics(self.model, self.data, q, zero, zero)
-        a = inverse_dynamics(self.model, self.data, q, zero, dq) - g
-        b = inverse_dynamics(self.model, self.data, q, dq, ddq) - g
+        a, b, g = path_torque_terms(self.model, self.data, q, dq, ddq)
         return a, b, g + self.coulomb * np.sign(dq)
 
     def rows(self, s) -> LinearRows:

@@ -17,6 +17,7 @@ __all__ = [
     "RobotError",
     "GridTooLargeError",
     "LearningError",
+    "InfeasiblePath",
     "PlantError",
     "BackendMissingError",
     "first_line",
@@ -66,6 +67,10 @@ class GridTooLargeError(ToptoError, MemoryError):
 
 class LearningError(ToptoError, RuntimeError):
     """A learner that found no trajectory (infeasible problem, episode cap)."""
+
+
+class InfeasiblePath(LearningError):
+    """No time law can follow the path within the limits (e.g. gravity alone exceeds one)."""
 
 
 class PlantError(ToptoError, RuntimeError):

@@ -33,12 +33,15 @@ class PhaseProblem:
             excludes the last column but (N−1, 0), states above the MVC and
             ``marked`` states.
         marked: Boolean ``(N, M)``: states made infeasible by measurements.
+        constraints: The constraint set the action ranges were built from (None: not known),
+            for a continuous solve on the same rows (:mod:`topto.core.topp`).
     """
 
     grid: PhaseGrid
     actions: ActionTable
     feasible: np.ndarray
     marked: np.ndarray
+    constraints: ConstraintSet | None = None
 
     def __post_init__(self):
         shape = self.grid.shape
@@ -50,7 +53,7 @@ class PhaseProblem:
     def with_marked(self, marked: np.ndarray) -> "PhaseProblem":
         """The same problem with further states marked infeasible (paper step 2)."""
         marked = np.asarray(marked, dtype=bool) | self.marked
-        return PhaseProblem(self.grid, self.actions, self.feasible & ~marked, marked)
+        return PhaseProblem(self.grid, self.actions, self.feasible & ~marked, marked, self.constraints)
 
     @property
     def action_count(self) -> int:
@@ -124,7 +127,7 @@ def problem_on(constraints: ConstraintSet, grid: PhaseGrid, marked: np.ndarray |
     feasible[-1, 1:] = False                   # only (N−1, 0) in the last column
     feasible[0, 0] = feasible[-1, 0] = True
     marked = np.zeros(grid.shape, bool) if marked is None else np.asarray(marked, bool)
-    problem = PhaseProblem(grid, actions, feasible & ~marked, marked)
+    problem = PhaseProblem(grid, actions, feasible & ~marked, marked, constraints)
     # The Q table is ragged: one float per in-range action.
     check_grid_fits(*grid.shape, 8 * problem.action_count, what="its state tables and Q table")
     return problem

@@ -39,6 +39,9 @@ class LearnResult:
         stall_resets: Times the start-state stall guard reset Q (0 if never).
         successes: Successful episodes (``history`` keeps the first million).
         state: The learner's own state, passed back to continue learning.
+        refined_s, refined_sd: The time law that replaced the grid's (a continuous solve on the
+            problem's constraints, :func:`~topto.core.topp.time_optimal`): columns [-] and ṡ [1/s];
+            None when the grid's time law is the one to run. ``T`` is then the refined one's.
     """
 
     learner: str
@@ -53,6 +56,8 @@ class LearnResult:
     stall_resets: int = 0
     successes: int = 0
     state: Any = None
+    refined_s: np.ndarray | None = None
+    refined_sd: np.ndarray | None = None
 
     @property
     def converged(self) -> bool:
@@ -63,7 +68,9 @@ class LearnResult:
         return self.status == "episode-cap"
 
     def trajectory(self, problem: PhaseProblem, path) -> Trajectory:
-        """The learnt time law on ``path``."""
+        """The learnt time law on ``path`` (the refined one, if any)."""
+        if self.refined_s is not None and self.refined_sd is not None:
+            return Trajectory(path, self.refined_s, self.refined_sd)
         return Trajectory(path, problem.grid.s, problem.grid.sd[self.path])
 
 

@@ -13,7 +13,7 @@ from topto.core.cio import c_output_silenced
 from topto.core.errors import RobotError, first_line, read_text
 from topto.robots import RobotSpec, builtin_robot, resolve_package_uris
 
-__all__ = ["Robot", "load_robot", "IKFailure"]
+__all__ = ["Robot", "load_robot", "IKFailure", "inverse_dynamics", "path_torque_terms"]
 
 
 class IKFailure(Exception):
@@ -161,6 +161,17 @@ def inverse_dynamics(model, data, q, qd, qdd) -> np.ndarray:
     for k in range(q.shape[0]):
         out[k] = pin.rnea(model, data, q[k], qd[k], qdd[k])
     return out
+
+
+def path_torque_terms(model, data, q, dq, ddq) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(a, b, g)`` of a path at its points, each ``(K, dof)``: ``τ = a s̈ + b ṡ² + g`` [N·m].
+
+    ``q, dq, ddq`` are the path's q(s), q′(s), q″(s); ``a = M q′`` (rotor inertia included),
+    ``b = M q″ + C(q, q′) q′``, ``g`` gravity — all from RNEA.
+    """
+    zero = np.zeros_like(np.atleast_2d(q))
+    g = inverse_dynamics(model, data, q, zero, zero)
+    return inverse_dynamics(model, data, q, zero, dq) - g, inverse_dynamics(model, data, q, dq, ddq) - g, g
 
 
 def _check_xml(text: str, path: str) -> None:

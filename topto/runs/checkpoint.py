@@ -66,6 +66,8 @@ _META = "checkpoint"
 _STATE = "state."
 #: The learning result's arrays; its other fields (but ``state``) are JSON scalars.
 _RESULT_ARRAYS = ("path", "history")
+#: Array fields of a learning result that may be None (absent from the file then).
+_OPTIONAL_ARRAYS = ("refined_s", "refined_sd")
 
 
 def fingerprint(problem, robot, path_q: np.ndarray, limits: dict) -> str:
@@ -92,7 +94,10 @@ def save_learned(file: str, learned, fingerprint: str, learner=None, *, keep_sta
         value = getattr(learned, f.name)
         if f.name == "state":
             continue
-        if f.name in _RESULT_ARRAYS:
+        if f.name in _OPTIONAL_ARRAYS:
+            if value is not None:
+                arrays[f.name] = np.asarray(value, dtype=float)
+        elif f.name in _RESULT_ARRAYS:
             arrays[f.name] = np.asarray(value)
         else:
             meta["result"][f.name] = value.item() if isinstance(value, np.generic) else value
@@ -131,7 +136,12 @@ def load_learned(file: str, fingerprint: str, learner, state_file: str | None = 
             raise ValueError("path is not velocity indices")
         if not isinstance(values.get("T"), (int, float)) or isinstance(values.get("T"), bool):
             raise ValueError("T is not a number")
-        result = _learn_result()(**values, **{k: arrays[k] for k in _RESULT_ARRAYS})
+        optional = {k: arrays[k] for k in _OPTIONAL_ARRAYS if k in arrays}
+        if optional and (len(optional) != 2 or optional["refined_s"].shape != optional["refined_sd"].shape
+                         or optional["refined_s"].ndim != 1 or optional["refined_s"].dtype.kind != "f"
+                         or optional["refined_sd"].dtype.kind != "f"):
+            raise ValueError("the refined time law is not two float vectors of one length")
+        result = _learn_result()(**values, **{k: arrays[k] for k in _RESULT_ARRAYS}, **optional)
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"{file} holds no learning result of learner '{learner.name}' ({exc})") from None
     # A result records the learner that made it (its own name, whatever the registry calls it):

@@ -21,12 +21,13 @@ import numpy as np
 
 from topto.core.constraints import ConstraintSet
 from topto.core.measurement import Measurement
+from topto.core.path import Path
 from topto.core.problem import PhaseProblem
 from topto.core.trajectory import Trajectory
 from topto.learners.base import LearnResult
 from topto.updates.violations import Violations
 
-__all__ = ["Run", "Change", "Update"]
+__all__ = ["Run", "Change", "Update", "UpdateContext"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,11 +85,39 @@ class Change:
     constraints: ConstraintSet | None = None
 
 
+@dataclass(frozen=True, eq=False)
+class UpdateContext:
+    """What the plan knows that an update may need (given once, before step 2).
+
+    Attributes:
+        robot: The robot (its nominal model: ``robot.model``).
+        path: The path.
+        velocity, acceleration, torque: Per-joint limits [rad/s], [rad/s²], [N·m].
+    """
+
+    robot: object
+    path: Path
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    torque: np.ndarray
+
+
 class Update(abc.ABC):
     """Step 2's update: from the runs made so far to a change of the problem."""
 
     #: Registry name.
     name: str = "update"
+    #: The trajectories after this update's changes are the continuous time-optimal solve on the
+    #: changed constraints (:func:`~topto.core.topp.time_optimal`), not the grid's time law.
+    continuous: bool = False
+
+    def prepare(self, context: UpdateContext) -> None:
+        """Called once before step 2 with the plan's robot, path and limits (default: nothing)."""
+
+    def improve(self, problem: PhaseProblem, history: Sequence[Run]) -> Change | None:
+        """After a clean run ``history[-1]``: a change predicted to make a faster trajectory,
+        or None to end with this run (default: end)."""
+        return None
 
     @abc.abstractmethod
     def update(self, problem: PhaseProblem, history: Sequence[Run]) -> Change:
