@@ -127,7 +127,8 @@ def test_an_update_can_replace_the_constraint_rows_and_the_method_relearns_on_th
 
 def test_the_method_module_is_short_and_does_no_file_io():
     source = open(METHOD, encoding="utf-8").read()
-    assert len(source.splitlines()) < 250
+    # 250 until the improvement after a clean run (torque-map) and its replay on resume came in.
+    assert len(source.splitlines()) < 275
     imported = set()
     for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):

@@ -14,10 +14,9 @@ from topto.core.topp import row_excess, time_optimal
 from topto.core.trajectory import Trajectory
 from topto.learners.dp import DPLearner
 from topto.plants.pinocchio_plant import PinocchioPlant
+from topto.robots import PAPER_ACCELERATION
 from topto.robots.robot import path_torque_terms
 from topto.updates.torque_map import Samples, TorqueMap, TorqueMapUpdate
-
-from topto.robots import PAPER_ACCELERATION
 
 PAPER_TORQUE = np.array([104.0, 103.0, 35.0, 8.0, 6.5, 6.5])
 

@@ -11,22 +11,27 @@ The method talks to the outside through an :class:`Observer` (the run directory'
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
 
-from topto.core.errors import (ConfigError, InfeasiblePath, LearningError, MeasurementPending, PlantError, ToptoError,
-                               first_line)
+from topto.core.errors import (
+    ConfigError,
+    InfeasiblePath,
+    LearningError,
+    MeasurementPending,
+    PlantError,
+    ToptoError,
+    first_line,
+)
 from topto.core.path import Path
-from topto.core.problem import PhaseProblem, problem_on
+from topto.core.problem import PhaseProblem
 from topto.core.safety import SafetyError
-from topto.core.topp import time_optimal
 from topto.learners.base import Learner, LearnResult
 from topto.plants.base import Plant
-from topto.updates.base import Change, Run, Update
+from topto.updates.base import Run, Update, clean_streak
 from topto.updates.violations import Violations, find_violations
 
 __all__ = ["Method", "Outcome", "Observer", "Stop"]
@@ -122,19 +127,17 @@ class Method:
                 k = len(runs)
                 say(f"run {k} on plant {self.plant.name}")
                 run = self._execute(k, learned, verifying)
-                improved = None
-                if run.clean and not verifying and k + 1 < self.max_runs:
-                    improved = self._improve(problem, runs + [run])
-                clean = 0 if improved is not None else _clean_streak(runs + [run])
-                done, last = clean > self.verify, clean > self.verify or k + 1 >= self.max_runs
-                stop = None
-                if improved is not None:
-                    problem = improved
-                elif not run.stopped and not last and not run.clean:
-                    try:
+                clean = clean_streak(runs + [run])
+                last, improved, stop = clean > self.verify or k + 1 >= self.max_runs, None, None
+                try:                         # the run is kept whatever its update does
+                    if run.clean and not verifying and k + 1 < self.max_runs:
+                        improved = self._improve(problem, runs + [run])
+                    if improved is not None:
+                        problem, clean, last = improved, 0, False
+                    elif not run.stopped and not last and not run.clean:
                         run, problem = self._update(problem, runs, run)
-                    except Stop as failed:   # the run is kept all the same
-                        stop = failed
+                except Stop as failed:
+                    stop = failed
                 runs.append(run)
                 self.observer.run_finished(run)
                 if stop is not None:
@@ -143,8 +146,9 @@ class Method:
                     raise Stop("plant-failed", PlantError(f"run {k} on plant '{self.plant.name}' failed: "
                                                           f"{run.fault}"), run, run.fault)
                 if last:
-                    return Outcome("violation-free" if done else "max-interactions", runs, problem, run=run)
-                learned, verifying = (run.learned, True) if run.clean and improved is None else (None, False)
+                    return Outcome("violation-free" if clean > self.verify else "max-interactions", runs, problem,
+                                   run=run)
+                learned, verifying = (run.learned, True) if clean else (None, False)
                 if improved is not None:
                     say(f"run {k} was clean; update '{self.update.name}' expects a faster trajectory")
                 elif clean:
@@ -169,7 +173,7 @@ class Method:
             improved = self._improve(problem, runs)
             if improved is not None:
                 return None, False, improved
-        clean = _clean_streak(runs)
+        clean = clean_streak(runs)
         if clean > self.verify or k + 1 >= self.max_runs:
             raise Stop("violation-free" if clean > self.verify else "max-interactions", None, newest)
         if newest.clean:
@@ -189,21 +193,16 @@ class Method:
         if runs[-1].clean:
             improving = following is not None and not following.verification
             return (self._improve(problem, list(runs)) or problem) if improving else problem
-        return _with_rows(problem, self._change(problem, list(runs)).constraints)
+        return problem.with_constraints(self._change(problem, list(runs)).constraints)
 
     def _improve(self, problem: PhaseProblem, history: list[Run]) -> PhaseProblem | None:
         """The problem with the update's improvement after the clean run ``history[-1]`` (None: none)."""
-        try:
-            change = self.update.improve(problem, history)
-        except ToptoError as exc:
-            raise Stop("marking-failed", ConfigError(str(exc)), history[-1], str(exc)) from None
-        if change is None or change.constraints is None:
-            return None
-        return _with_rows(problem, change.constraints)
+        change = self._change(problem, history, clean=True)
+        return None if change is None or change.constraints is None else problem.with_constraints(change.constraints)
 
-    def _change(self, problem: PhaseProblem, history: list[Run]) -> Change:
+    def _change(self, problem: PhaseProblem, history: list[Run], clean: bool = False):
         try:
-            return self.update.update(problem, history)
+            return (self.update.improve if clean else self.update.update)(problem, history)
         except InfeasiblePath as exc:
             raise Stop("infeasible", exc, history[-1], str(exc)) from None
         except ToptoError as exc:
@@ -243,7 +242,7 @@ class Method:
         """The update's change after ``run``, checked: ``run`` with its marks (never in the start or
         goal column) and the problem with the new constraints, if any (the marks are applied on relearning)."""
         change = self._change(problem, [*earlier, run])
-        problem = _with_rows(problem, change.constraints)
+        problem = problem.with_constraints(change.constraints)
         marks = np.zeros(problem.grid.shape, bool) if change.marks is None else np.asarray(change.marks)
         if marks.shape != problem.grid.shape or marks.dtype != bool:
             why = (f"update '{self.update.name}' returned a {marks.dtype} array of shape {marks.shape}, "
@@ -259,27 +258,11 @@ class Method:
     def _relearn(self, problem: PhaseProblem, failed: Run) -> LearnResult:
         """Learn again on the changed problem, continuing from the learner's state."""
         try:
-            learned = self._refined(self.learner.learn(problem, state=failed.learned.state, progress=self.progress),
-                                    problem)
+            learned = self.learner.learn(problem, state=failed.learned.state, progress=self.progress)
+            if self.update.continuous:            # the update's rows solved with ṡ continuous
+                learned = learned.refined(problem, self.path)
             learned.trajectory(problem, self.path)
         except (ToptoError, ValueError) as exc:
             raise Stop("relearn-failed", LearningError(f"relearning after run {failed.k}: {first_line(exc)}"),
                        failed, first_line(exc)) from None
         return learned
-
-    def _refined(self, learned: LearnResult, problem: PhaseProblem) -> LearnResult:
-        """``learned`` with the continuous solve on the problem's rows, when the update asks for it."""
-        if not self.update.continuous or problem.constraints is None:
-            return learned
-        trajectory = time_optimal(problem.constraints, self.path)
-        return dataclasses.replace(learned, refined_s=trajectory.s, refined_sd=trajectory.sd, T=trajectory.duration)
-
-
-def _with_rows(problem: PhaseProblem, rows) -> PhaseProblem:
-    """``problem`` with new constraint rows on its own grid (None: unchanged), its marks kept."""
-    return problem if rows is None else problem_on(rows, problem.grid, problem.marked)
-
-
-def _clean_streak(runs: Sequence[Run]) -> int:
-    """Clean runs in a row at the end of ``runs`` (of one trajectory: a relearn breaks the streak)."""
-    return next((i for i, run in enumerate(reversed(runs)) if not run.clean), len(runs))

@@ -55,6 +55,10 @@ class PhaseProblem:
         marked = np.asarray(marked, dtype=bool) | self.marked
         return PhaseProblem(self.grid, self.actions, self.feasible & ~marked, marked, self.constraints)
 
+    def with_constraints(self, constraints: ConstraintSet | None) -> "PhaseProblem":
+        """The same grid and marks with new constraint rows (None: this problem), :func:`problem_on`."""
+        return self if constraints is None else problem_on(constraints, self.grid, self.marked)
+
     @property
     def action_count(self) -> int:
         """Number of (state, action) pairs in the ranges (Q-table entries)."""

@@ -11,6 +11,7 @@ from typing import Any, Callable, ClassVar, Union
 import numpy as np
 
 from topto.core.problem import PhaseProblem
+from topto.core.topp import time_optimal
 from topto.core.trajectory import Trajectory
 
 __all__ = ["Learner", "LearnResult", "Progress", "StateValue", "expect_array", "learner_keywords"]
@@ -72,6 +73,15 @@ class LearnResult:
         if self.refined_s is not None and self.refined_sd is not None:
             return Trajectory(path, self.refined_s, self.refined_sd)
         return Trajectory(path, problem.grid.s, problem.grid.sd[self.path])
+
+
+    def refined(self, problem: PhaseProblem, path) -> "LearnResult":
+        """This result with the continuous time-optimal solve on ``problem``'s constraints (unchanged
+        when the problem does not know them), :func:`~topto.core.topp.time_optimal`."""
+        if problem.constraints is None:
+            return self
+        law = time_optimal(problem.constraints, path)
+        return dataclasses.replace(self, refined_s=law.s, refined_sd=law.sd, T=law.duration)
 
 
 class Learner(abc.ABC):

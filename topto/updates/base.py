@@ -25,9 +25,10 @@ from topto.core.path import Path
 from topto.core.problem import PhaseProblem
 from topto.core.trajectory import Trajectory
 from topto.learners.base import LearnResult
+from topto.robots.robot import Robot
 from topto.updates.violations import Violations
 
-__all__ = ["Run", "Change", "Update", "UpdateContext"]
+__all__ = ["Run", "Change", "Update", "UpdateContext", "clean_streak"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,6 +71,11 @@ class Run:
                    np.asarray(marked, dtype=bool), self.plant_s, self.verification, self.fault, self.stopped)
 
 
+def clean_streak(runs: Sequence[Run]) -> int:
+    """Clean runs in a row at the end of ``runs`` (of one trajectory: a relearn breaks the streak)."""
+    return next((i for i, run in enumerate(reversed(runs)) if not run.clean), len(runs))
+
+
 @dataclass(frozen=True, eq=False)
 class Change:
     """What an update changes in the problem.
@@ -95,7 +101,7 @@ class UpdateContext:
         velocity, acceleration, torque: Per-joint limits [rad/s], [rad/s²], [N·m].
     """
 
-    robot: object
+    robot: Robot
     path: Path
     velocity: np.ndarray
     acceleration: np.ndarray

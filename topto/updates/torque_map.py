@@ -281,11 +281,12 @@ class TorqueMapUpdate(Update):
         if self.prior == "none":
             return None
         ctx = self._ctx()
-        data = ctx.robot.model.createData()
+        model = ctx.robot.model                 # the robot's nominal Pinocchio model
+        data = model.createData()
 
         def terms(s):
             q, dq, ddq = ctx.path.derivatives(np.atleast_1d(np.asarray(s, dtype=float)))
-            return path_torque_terms(ctx.robot.model, data, q, dq, ddq)
+            return path_torque_terms(model, data, q, dq, ddq)
         return terms
 
     def _ctx(self) -> UpdateContext:
@@ -337,8 +338,8 @@ class TorqueMapUpdate(Update):
         return constraints
 
     def _residual_margins(self, fit: TorqueMap, samples: Samples, s: np.ndarray):
-        """Largest residual of the newest :data:`RESIDUAL_RUNS` runs on each side of the fit within :data:`RESIDUAL_WINDOW`
-        of each point ``s``, each ``(P, dof)`` [N·m]."""
+        """Largest residual of the newest :data:`RESIDUAL_RUNS` runs on each side of the fit within
+        :data:`RESIDUAL_WINDOW` of each point ``s``, each ``(P, dof)`` [N·m]."""
         chosen = samples.run >= samples.run.max() - (RESIDUAL_RUNS - 1)
         mean, _ = fit.predict(samples.s[chosen], samples.sd[chosen], samples.sdd[chosen])
         residual = samples.tau[chosen] - mean
