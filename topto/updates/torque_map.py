@@ -301,14 +301,17 @@ class TorqueMapUpdate(Update):
         """After a clean run: the map refitted with it, if its plan is faster by more than ``improve``."""
         if self.improve_by <= 0:
             return None
-        constraints = self.constraints(history)
-        planned = time_optimal(constraints, self._ctx().path).duration
-        if planned < history[-1].trajectory.duration * (1.0 - self.improve_by):
+        constraints, planned = self._rows_and_plan(history)
+        if planned.duration < history[-1].trajectory.duration * (1.0 - self.improve_by):
             return Change(constraints=constraints)
         return None
 
     def constraints(self, history: Sequence[Run]) -> TorqueMapConstraints:
         """The torque-map rows after the runs of ``history`` (a function of them alone)."""
+        return self._rows_and_plan(history)[0]
+
+    def _rows_and_plan(self, history: Sequence[Run]) -> tuple[TorqueMapConstraints, Trajectory]:
+        """The rows after ``history`` and the continuous plan on them (solved while placing the margins)."""
         ctx = self._ctx()
         runs = [run for run in history if run.measurement.t.size > 1]
         samples = Samples.of(runs)
@@ -319,7 +322,7 @@ class TorqueMapUpdate(Update):
         self._check_feasible(fit, samples, s)
         reference = newest.trajectory
         std = np.zeros((s.size, ctx.torque.size))
-        constraints = None
+        constraints, plan = None, reference
         for _ in range(3):      # margins taken at the states the plan itself reaches
             ref = _states_at(reference, s)
             trial = np.maximum(std, fit.predict(s, ref[0], ref[1])[1])
@@ -333,9 +336,9 @@ class TorqueMapUpdate(Update):
                 if constraints is None:
                     raise
                 break           # wider margins leave no motion: keep the last rows that did
-            constraints, std = candidate, trial
+            constraints, std, plan = candidate, trial, reference
         assert constraints is not None
-        return constraints
+        return constraints, plan
 
     def _residual_margins(self, fit: TorqueMap, samples: Samples, s: np.ndarray):
         """Largest residual of the newest :data:`RESIDUAL_RUNS` runs on each side of the fit within
