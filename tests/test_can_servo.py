@@ -343,3 +343,71 @@ def test_real_time_pacing_runs_one_sync_per_cycle(robot):
         m = plant.execute(trajectory)
     assert m.t[-1] >= trajectory.duration and m.info["late_syncs"] >= 0
     assert np.max(np.abs(m.q - trajectory.at(m.t).q)) < 5e-3
+
+
+def test_a_malformed_sdo_frame_is_answered_with_an_abort_and_faults_no_drive(robot):
+    """A 1-byte SDO request (``< send 601 1 40 >`` through socketcand) once faulted all six drives."""
+    channel = "topto-test-short-sdo"
+    with CanServoPlant(robot, channel=channel, torque_limit=TORQUE) as plant:
+        injector = can.Bus(interface="virtual", channel=channel)
+        try:
+            injector.send(can.Message(arbitration_id=0x601, data=b"\x40", is_extended_id=False))
+            reply = injector.recv(timeout=2.0)
+            while reply is not None and reply.arbitration_id != 0x581:
+                reply = injector.recv(timeout=2.0)
+        finally:
+            injector.shutdown()
+        assert reply is not None and C.parse_sdo_response(reply.data)[::3] == ("abort", C.ABORT_COMMAND)
+        assert "fault" not in _states(plant)
+        m = plant.execute(demo_trajectory(robot))       # and the next run goes through
+    assert m.t.size > 100
+
+
+def _socketcand_client(port):
+    import socket
+
+    sock = socket.create_connection(("127.0.0.1", port), timeout=5)
+    assert sock.recv(64) == b"< hi >"
+    sock.sendall(b"< open can0 >")
+    assert sock.recv(64) == b"< ok >"
+    sock.sendall(b"< rawmode >")
+    assert sock.recv(64) == b"< ok >"
+    return sock
+
+
+def test_socketcand_drops_malformed_sends_and_cuts_off_endless_lines(robot):
+    """Garbage in a send is dropped (no thread traceback); a line with no ``>`` past MAX_MESSAGE
+    closes that client at once (it once cost a minute of CPU); other clients are served."""
+    import threading
+
+    from topto.plants.can.socketcand import MAX_CLIENTS, MAX_MESSAGE, SocketcandServer
+
+    channel = "topto-test-socketcand-abuse"
+    errors = []
+    hook, threading.excepthook = threading.excepthook, errors.append
+    server = SocketcandServer(channel, "127.0.0.1", 0).start()
+    listener = can.Bus(interface="virtual", channel=channel)
+    try:
+        sock = _socketcand_client(server.port)
+        for bad in (b"< send ZZZ 1 00 >", b"< send 601 9 00 00 00 00 00 00 00 00 00 >", b"< send 601 2 00 >",
+                    b"< send 801 1 00 >", b"< send 601 1 1FF >", b"< send 123 1 42 >"):
+            sock.sendall(bad)
+        got = listener.recv(timeout=5.0)             # only the last, well-formed frame reaches the bus
+        assert got is not None and got.arbitration_id == 0x123 and bytes(got.data) == b"\x42"
+        assert listener.recv(timeout=0.2) is None
+        sock.sendall(b"<" + b"x" * (4 * MAX_MESSAGE))
+        sock.settimeout(5)
+        assert sock.recv(64) == b""                  # closed by the server
+        sock.close()
+        clients = [_socketcand_client(server.port) for _ in range(MAX_CLIENTS)]
+        extra = __import__("socket").create_connection(("127.0.0.1", server.port), timeout=5)
+        assert extra.recv(64) == b""                 # one more than MAX_CLIENTS: refused
+        extra.close()
+        clients.pop().close()
+        for sock in clients:
+            sock.close()
+    finally:
+        listener.shutdown()
+        server.stop()
+        threading.excepthook = hook
+    assert errors == []

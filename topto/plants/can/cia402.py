@@ -239,8 +239,8 @@ def sdo_abort(index: int, sub: int, code: int) -> bytes:
 
 
 #: SDO abort codes used.
-ABORT_NO_OBJECT, ABORT_READ_ONLY, ABORT_VALUE_RANGE, ABORT_GENERAL, ABORT_STATE = (
-    0x06020000, 0x06010002, 0x06090030, 0x08000000, 0x08000022)
+ABORT_NO_OBJECT, ABORT_READ_ONLY, ABORT_VALUE_RANGE, ABORT_GENERAL, ABORT_STATE, ABORT_COMMAND = (
+    0x06020000, 0x06010002, 0x06090030, 0x08000000, 0x08000022, 0x05040001)
 
 
 def parse_sdo_response(data: bytes) -> tuple[str, int, int, bytes | int]:

@@ -249,6 +249,9 @@ class DriveSet:
                 self._send(0x700 + node.id, bytes([C.NMT.BOOTUP]))
 
     def _sdo(self, node: _Node, data: bytes) -> None:
+        if len(data) != 8:          # CiA 301: every SDO frame carries 8 bytes; answered, never a fault
+            index, sub = struct.unpack_from("<HB", data.ljust(4, b"\0"), 1)
+            return self._send(0x580 + node.id, C.sdo_abort(index, sub, C.ABORT_COMMAND))
         command, index, sub = struct.unpack_from("<BHB", data)
         reply = 0x580 + node.id
         key = (index, sub)

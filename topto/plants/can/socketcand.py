@@ -17,10 +17,15 @@ import time
 
 import can
 
-__all__ = ["SocketcandServer", "LOOPBACK"]
+__all__ = ["SocketcandServer", "LOOPBACK", "MAX_CLIENTS", "MAX_MESSAGE"]
 
 #: Where the simulator may listen. (python-can's socketcand client connects over IPv4 only.)
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
+#: Clients served at once; a further connection is closed at once (each client costs two threads).
+MAX_CLIENTS = 8
+#: Longest ``< … >`` message read [characters]: a classic CAN frame in rawmode is under 50
+#: (``< send 1FFFFFFF 8 …8 bytes… >``); a client that sends more without a ``>`` is cut off.
+MAX_MESSAGE = 256
 
 
 class SocketcandServer:
@@ -38,6 +43,7 @@ class SocketcandServer:
         self.host, self.port = self._sock.getsockname()[:2]
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
+        self._clients = threading.BoundedSemaphore(MAX_CLIENTS)
 
     def start(self) -> "SocketcandServer":
         thread = threading.Thread(target=self._accept, name="socketcand-accept", daemon=True)
@@ -59,9 +65,19 @@ class SocketcandServer:
                 conn, _ = self._sock.accept()
             except (socket.timeout, OSError):
                 continue
-            thread = threading.Thread(target=self._serve, args=(conn,), name="socketcand-client", daemon=True)
+            if not self._clients.acquire(blocking=False):
+                conn.close()                    # full: as a socketcand daemon refuses its n+1-th client
+                continue
+            thread = threading.Thread(target=self._serve_one, args=(conn,), name="socketcand-client", daemon=True)
             thread.start()
-            self._threads.append(thread)
+            self._threads = [t for t in self._threads if t.is_alive()] + [thread]
+
+    def _serve_one(self, conn: socket.socket) -> None:
+        try:
+            self._serve(conn)
+        finally:
+            self._clients.release()            # before the client sees its connection close
+            conn.close()
 
     def _serve(self, conn: socket.socket) -> None:
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -70,11 +86,9 @@ class SocketcandServer:
         try:
             conn.sendall(b"< hi >")
             if not (reader.next() or "").startswith("< open "):
-                conn.close()
                 return
             conn.sendall(b"< ok >")
             if reader.next() != "< rawmode >":
-                conn.close()
                 return
             # The bus opens after the last "< ok >" is sent: python-can's client reads that
             # reply alone and compares it exactly, so no frame may follow it in the same read.
@@ -82,7 +96,6 @@ class SocketcandServer:
             time.sleep(0.05)
             bus = can.Bus(interface="virtual", channel=self.channel)
         except OSError:
-            conn.close()
             return
         done = threading.Event()
         forward = threading.Thread(target=self._to_client, args=(bus, conn, done), daemon=True)
@@ -101,7 +114,6 @@ class SocketcandServer:
             done.set()
             forward.join(timeout=1.0)
             bus.shutdown()
-            conn.close()
 
     def _to_client(self, bus, conn, done) -> None:
         while not done.is_set() and not self._stop.is_set():
@@ -117,15 +129,16 @@ class SocketcandServer:
 
 
 class _Reader:
-    """``< … >`` messages from a socket, one at a time (None when the peer closes or the
-    server stops)."""
+    """``< … >`` messages from a socket, one at a time (None when the peer closes, the server
+    stops, or a message runs past :data:`MAX_MESSAGE` characters without its ``>``)."""
 
     def __init__(self, conn, stop):
         self.conn, self.buffer, self.stop = conn, "", stop
 
     def next(self) -> str | None:
-        while ">" not in self.buffer:
-            if self.stop.is_set():
+        end = self.buffer.find(">")
+        while end < 0:
+            if self.stop.is_set() or len(self.buffer) > MAX_MESSAGE:
                 return None
             try:
                 chunk = self.conn.recv(4096)
@@ -133,18 +146,27 @@ class _Reader:
                 continue
             if not chunk:
                 return None
-            self.buffer += chunk.decode("ascii", "replace")
-        end = self.buffer.index(">") + 1
-        start = self.buffer.find("<")
-        text, self.buffer = self.buffer[start:end], self.buffer[end:]
+            text = chunk.decode("ascii", "replace")
+            found = text.find(">")                  # only the new chunk is scanned
+            end = len(self.buffer) + found if found >= 0 else -1
+            self.buffer += text
+        start = self.buffer.find("<", 0, end)
+        text, self.buffer = self.buffer[max(start, 0):end + 1], self.buffer[end + 1:]
         return text
 
 
 def _parse_send(text: str):
-    """``< send 123 3 11 22 33 >`` → a can.Message (None if it is not a send)."""
+    """``< send 123 3 11 22 33 >`` → a can.Message; None if it is not a well-formed send (an
+    identifier, a length 0–8 and that many bytes, all hex), which the server drops."""
     parts = text.strip("<> ").split()
     if len(parts) < 3 or parts[0] != "send":
         return None
-    ident, length = int(parts[1], 16), int(parts[2], 16)
-    data = bytes(int(b, 16) for b in parts[3:3 + length])
-    return can.Message(arbitration_id=ident, data=data, is_extended_id=len(parts[1]) > 3)
+    try:
+        ident, length = int(parts[1], 16), int(parts[2], 16)
+        data = bytes(int(b, 16) for b in parts[3:])
+    except ValueError:
+        return None
+    extended = len(parts[1]) > 3
+    if not (0 <= ident <= (0x1FFFFFFF if extended else 0x7FF)) or not 0 <= length <= 8 or len(data) != length:
+        return None
+    return can.Message(arbitration_id=ident, data=data, is_extended_id=extended)
