@@ -106,7 +106,7 @@ CASES = [
     (["--grid", "99999999999999999999x2"], ["needs about", "PiB", "use a smaller --grid"]),
     # Config files (test_cli has malformed TOML, unknown keys and wrong scalar types).
     (["--config", "FILE:binary.toml"], ["cannot read config file"]),
-    (["--config", "FILE:bom.toml"], ["path file not found: nowhere.csv"]),   # the BOM is read past
+    (["--config", "FILE:bom.toml"], ["path file not found: ", "nowhere.csv"]),   # the BOM is read past
     (["--config", "FILE:options.toml"], ["'learner_options' must be a table"]),
     (["--config", "FILE:bool-limit.toml"], ["limits.torque must be a list of numbers"]),
     (["--config", "FILE:nested-limit.toml"], ["limits.velocity must be a list of numbers"]),

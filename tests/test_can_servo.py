@@ -411,3 +411,19 @@ def test_socketcand_drops_malformed_sends_and_cuts_off_endless_lines(robot):
         server.stop()
         threading.excepthook = hook
     assert errors == []
+
+
+def test_nothing_listening_on_the_socketcand_port_is_one_line_not_a_flood(robot, capfd, caplog):
+    """python-can retries the connection for 10 s and logged a warning each time (15.7 MB of stderr)."""
+    import socket
+
+    with socket.socket() as sock:           # a port nothing listens on: bound, never listening
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+        with pytest.raises(PlantError, match="cannot open the socketcand bus") as info:
+            CanServoPlant(robot, interface="socketcand", channel="can0", host="127.0.0.1", port=port,
+                          torque_limit=TORQUE)
+    assert "\n" not in str(info.value)
+    out, err = capfd.readouterr()
+    assert len(out) + len(err) < 1000, err[:300]
+    assert not [r for r in caplog.records if r.name.startswith("can.")], caplog.records[:3]

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import shutil
 import sys
 
 import numpy as np
@@ -11,6 +13,8 @@ import pytest
 from typer.testing import CliRunner
 
 from topto.app.cli import app
+
+EXAMPLES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples")
 
 runner = CliRunner()
 
@@ -238,6 +242,19 @@ def test_config_file_with_command_line_override(tmp_path):
     assert summary["limits"]["acceleration"] == [40, 40, 60, 70, 70, 70]
 
 
+def test_files_named_in_a_config_are_found_from_its_folder(tmp_path, monkeypatch):
+    """As in a sweep file: cell/plan.toml naming "pick.csv" means cell/pick.csv, from any folder."""
+    from topto.app.config import load_config
+
+    cell = tmp_path / "cell"
+    cell.mkdir()
+    shutil.copy(os.path.join(EXAMPLES, "paths", "topto6_pick_place.csv"), cell / "pick.csv")
+    (cell / "plan.toml").write_text('path = "pick.csv"\nrobot = "topto6"\nmismatch = "mild"\n')
+    monkeypatch.chdir(tmp_path)
+    fields = load_config(os.path.join("cell", "plan.toml"))
+    assert fields["path"] == str(cell / "pick.csv") and fields["robot"] == "topto6" and fields["mismatch"] == "mild"
+
+
 @pytest.mark.parametrize("text, fragment", [
     ("path = \n", "malformed TOML"),
     ("pth = 'line'\n", "unknown key 'pth'"),
@@ -304,7 +321,7 @@ def test_odd_waypoint_values_and_small_robots(tmp_path):
                    '<limit lower="-3" upper="3" effort="10" velocity="1"/></joint></robot>')
     _one_line_error(_plan("--robot", str(one), "--acc-limit", "1"), "needs at least 6 joints")
     _one_line_error(_plan("--plant", "mujoco", "--plant-opt", "bandwidth_hz=1e308", "--learner", "dp"),
-                    "bandwidth_hz must be a number in (0, 200]")
+                    "bandwidth_hz must be a number in (0, 10000]")
     bad_profile = tmp_path / "bad-mismatch.toml"
     bad_profile.write_text("payload = -2\n")
     _one_line_error(_plan("--mismatch", str(bad_profile), "--learner", "dp"), "payload must be a number in [0, 1000]")

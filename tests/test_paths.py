@@ -80,6 +80,15 @@ def test_bad_joint_files_are_refused(robot, tmp_path, text, match):
         joint_path(robot, _write(tmp_path, "bad.csv", text))
 
 
+def test_a_header_that_is_not_joint_names_is_not_quoted_back(robot, tmp_path):
+    """A link to a system file given by mistake must not have its first line printed."""
+    text = "root:x:0:0:root,/root,/bin/bash\n0,1,2\n1,2,3\n"
+    with pytest.raises(PathError) as info:
+        joint_path(robot, _write(tmp_path, "secret.csv", text))
+    assert "do not name the robot's joints" in str(info.value) and "missing: joint1" in str(info.value)
+    assert "root" not in str(info.value) and "bash" not in str(info.value)
+
+
 def test_non_monotone_s_is_refused(robot, tmp_path):
     names = ",".join(robot.joint_names)
     text = f"s,{names}\n0,0,0,0,0,0,0\n0.5,0.1,0,0,0,0,0\n0.4,0.2,0,0,0,0,0\n"

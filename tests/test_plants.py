@@ -178,7 +178,10 @@ def test_pybullet_reads_the_original_urdfs_like_pinocchio():
 @pytest.mark.parametrize("kwargs, message", [
     ({"tracking": "perfect"}, "tracking must be one of closed-loop, ideal"),
     ({"substeps": 0}, "substeps must be an integer in [1, 1000]"),
-    ({"bandwidth_hz": -1.0}, "bandwidth_hz must be a number in (0, 200]"),
+    ({"bandwidth_hz": -1.0}, "bandwidth_hz must be a number in (0, 10000]"),
+    ({"bandwidth_hz": 250.0}, "a control period of 0.001 s is too long for a 250 Hz servo (bandwidth_hz): "
+                              "at most 0.0008 s, or lower bandwidth_hz to at most 200"),
+    ({"control_period": 0.1}, "a control period of 0.1 s is too long for a 25 Hz servo"),
     ({"mismatch": "nope"}, "unknown mismatch profile 'nope'"),
 ])
 def test_bad_simulator_options_are_one_line_errors(robot, sim, kwargs, message):

@@ -98,7 +98,8 @@ GOOD = [(0.0, 1.0, 2.0), (0.001, 1.1, 2.1), (0.002, 1.2, 2.2)]
 
 @pytest.mark.parametrize("header, rows, message", [
     (["t", "tau_j1"], [(0, 1), (0.001, 1), (0.002, 1)], "missing column(s) tau_j2"),
-    (["t", "tau_j1", "tau_j2"], [(0, 1, "x"), (0.001, 1, 2), (0.002, 1, 2)], "not a number"),
+    (["t", "tau_j1", "tau_j2"], [(0, 1, "x"), (0.001, 1, 2), (0.002, 1, 2)], "row 2, column tau_j2 is not a number"),
+    (["t", "tau_j1", "tau_j2", "tau_j1"], [(0, 1, 2, 3)] * 3, "column tau_j1 appears 2 times"),
     (["t", "tau_j1", "tau_j2"], [(0, 1, "nan"), (0.001, 1, 2), (0.002, 1, 2)], "column tau_j2 is not finite"),
     (["t", "tau_j1", "tau_j2"], [(0, 1, 2), (0.002, 1, 2), (0.001, 1, 2)], "times must increase"),
     (["t", "tau_j1", "tau_j2"], [(0, 1, 2), (0.0005, 1, 2)], "the log covers 0…0.0005 s"),
@@ -121,6 +122,14 @@ def test_a_good_log_reads_in_any_column_order_with_extra_columns(tmp_path):
     t, tau, q, outside = read_torque_log(path, JOINTS, 0.002, max_gap_s=0.005)
     assert np.allclose(t, [0, 0.001, 0.002]) and np.allclose(tau[:, 0], [1.0, 1.1, 1.2]) and q is None
     assert outside == 0
+
+
+def test_extra_columns_that_are_not_numbers_are_ignored(tmp_path):
+    """The format says other columns are ignored: a controller's state text or a timestamp too."""
+    path = _log(tmp_path, ["t", "tau_j1", "state", "tau_j2", "stamp"],
+                [(r[0], r[1], "RUN", r[2], "2026-12-16T10:00") for r in GOOD])
+    t, tau, _, _ = read_torque_log(path, JOINTS, 0.002, max_gap_s=0.005)
+    assert np.allclose(tau[:, 1], [2.0, 2.1, 2.2])
 
 
 def test_spreadsheet_quirks_are_read(tmp_path):

@@ -21,8 +21,8 @@ from topto.core.errors import ConfigError, Interrupted, MeasurementPending, Topt
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   rich_markup_mode=None,
                   help="Time-optimal path tracking learnt from measured torques (TOPTO-SARSA).")
-out = Console(highlight=False, soft_wrap=True)
-err = Console(stderr=True, highlight=False, soft_wrap=True)
+out = Console(highlight=False, soft_wrap=True, emoji=False)   # ":x:" in a file name stays text
+err = Console(stderr=True, highlight=False, soft_wrap=True, emoji=False)
 
 
 #: Exit status of a run that stopped to wait for a measurement (``--resume`` goes on).

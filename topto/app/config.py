@@ -29,15 +29,23 @@ their kinds are derived from :mod:`topto.app.options`::
     [update_options]
     prior = "nominal"
 
-Options given on the command line override the file.
+Options given on the command line override the file. A file named in it (``path``,
+``robot``, ``mismatch``) is found from the TOML file's own folder when relative, as in a
+sweep file, so that a cell's folder of files works from wherever topto is started.
 """
 
 from __future__ import annotations
 
+import os
+
 from topto.app.options import OPTIONS, accepts, canonical_fields, value_kinds
 from topto.core.errors import ConfigError, parse_toml, read_text
 
-__all__ = ["load_config", "check_plan_fields", "CONFIG_KEYS", "TABLES", "PLAN_FIELDS"]
+__all__ = ["load_config", "check_plan_fields", "names_a_file", "CONFIG_KEYS", "TABLES", "PLAN_FIELDS",
+           "FILE_KEYS"]
+
+#: Options whose value may be a file rather than a name (a waypoint file, a URDF, a profile).
+FILE_KEYS = ("path", "robot", "mismatch")
 
 #: TOML tables holding options (``[limits]``) → the options in them.
 TABLES = {table: [name for name, spec in OPTIONS.items() if spec.table == table]
@@ -87,7 +95,18 @@ def load_config(file: str) -> dict:
         if key == "grid":
             value = parse_grid(value if isinstance(value, str) else "x".join(str(v) for v in value))
         out[key] = value
-    return canonical_fields(out, file)
+    out = canonical_fields(out, file)
+    base = os.path.dirname(os.path.abspath(file))
+    for key in FILE_KEYS:
+        value = out.get(key)
+        if names_a_file(value) and not os.path.isabs(value):
+            out[key] = os.path.join(base, value)
+    return out
+
+
+def names_a_file(value) -> bool:
+    """Whether an option's value is a file (it has a folder in it or a file's extension), not a name."""
+    return isinstance(value, str) and (os.sep in value or value.lower().endswith((".csv", ".json", ".urdf", ".toml")))
 
 
 def check_plan_fields(fields: dict, where: str) -> None:

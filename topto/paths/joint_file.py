@@ -117,8 +117,12 @@ def joint_path(robot, file: str | None = None, degree: int = 5) -> SplinePath:
     if names:
         missing = [n for n in robot.joint_names if n not in names]
         if missing or len(names) != len(set(names)):
-            raise PathError(f"{label}: columns {names} do not name the robot's joints "
-                            f"{list(robot.joint_names)} (missing: {', '.join(missing) or 'none'})")
+            # The header itself is not quoted: a file given by mistake (a link to a system file)
+            # would have its first line printed. Only the robot's own joint names are.
+            repeated = sorted({n for n in names if names.count(n) > 1 and n in robot.joint_names})
+            raise PathError(f"{label}: the header's {len(names)} columns do not name the robot's joints "
+                            f"{list(robot.joint_names)} (missing: {', '.join(missing) or 'none'}; "
+                            f"repeated: {', '.join(repeated) or 'none'})")
         if len(names) != robot.dof:
             raise PathError(f"{label}: {len(names)} joint columns, robot {robot.name} has {robot.dof} joints")
         q = q[:, [names.index(n) for n in robot.joint_names]]

@@ -81,9 +81,14 @@ class ServoPlant(SimulatedPlant):
                               f"got {tracking!r}")
         where = f"{self.name} plant: "
         check_number(substeps, "substeps", 1, 1000, integer=True, where=where)
-        for key, value, top in (("bandwidth_hz", bandwidth_hz, 0.2 / self.control_period),
-                                ("damping_ratio", damping_ratio, 10.0), ("settle_s", settle_s, 10.0)):
+        for key, value, top in (("bandwidth_hz", bandwidth_hz, 1e4), ("damping_ratio", damping_ratio, 10.0),
+                                ("settle_s", settle_s, 10.0)):
             check_number(value, key, 0, top, lo_open=key != "settle_s", where=where)
+        if bandwidth_hz > 0.2 / self.control_period:
+            # Named for both knobs: the bandwidth is often the default the user never set.
+            raise ConfigError(f"{where}a control period of {self.control_period:g} s is too long for a "
+                              f"{bandwidth_hz:g} Hz servo (bandwidth_hz): at most {0.2 / bandwidth_hz:g} s, "
+                              f"or lower bandwidth_hz to at most {0.2 / self.control_period:g}")
         self.robot = robot
         self.tracking, self.substeps = tracking, substeps
         self.bandwidth_hz, self.damping_ratio = float(bandwidth_hz), float(damping_ratio)

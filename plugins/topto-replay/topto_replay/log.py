@@ -35,7 +35,13 @@ def read_torque_log(path: str, joint_names, duration: float, max_gap_s: float, t
     column = {name: i for i, name in enumerate(header)}
     missing = [c for c in ["t", *(f"tau_{j}" for j in joint_names)] if c not in column]
     if missing:
-        raise PlantError(f"{path}: missing column(s) {', '.join(missing)} (header: {','.join(header)})")
+        raise PlantError(f"{path}: missing column(s) {', '.join(missing)} (the header has {len(header)} columns)")
+    positions = [f"q_{j}" for j in joint_names]
+    used = ["t", *(f"tau_{j}" for j in joint_names), *(positions if all(c in column for c in positions) else [])]
+    twice = [c for c in used if header.count(c) > 1]
+    if twice:
+        raise PlantError(f"{path}: column {twice[0]} appears {header.count(twice[0])} times: which one is measured?")
+    index = [column[c] for c in used]       # other columns are the user's: never read as numbers
     rows = []
     for number, line in enumerate(lines[1:], start=2):
         cells = line.split(",")
@@ -44,13 +50,15 @@ def read_torque_log(path: str, joint_names, duration: float, max_gap_s: float, t
         if len(cells) != len(header):
             raise PlantError(f"{path}: row {number} has {len(cells)} values, the header {len(header)}")
         try:
-            rows.append([float(c) for c in cells])
+            rows.append([float(cells[i]) for i in index])
         except ValueError:
-            raise PlantError(f"{path}: row {number} has a value that is not a number") from None
+            bad = next(c for c, i in zip(used, index, strict=True) if not _is_float(cells[i]))
+            raise PlantError(f"{path}: row {number}, column {bad} is not a number") from None
     table = np.array(rows)
+    column = {name: k for k, name in enumerate(used)}
     if not np.all(np.isfinite(table)):
         row, col = np.argwhere(~np.isfinite(table))[0]
-        raise PlantError(f"{path}: row {row + 2}, column {header[col]} is not finite")
+        raise PlantError(f"{path}: row {row + 2}, column {used[col]} is not finite")
     t = table[:, column["t"]]
     steps = np.diff(t)
     if np.any(steps <= 0):
@@ -74,7 +82,6 @@ def read_torque_log(path: str, joint_names, duration: float, max_gap_s: float, t
         raise PlantError(f"{path}: {steps[at]:.4g} s without a sample after t = {t[at]:.4g} s "
                          f"(max_gap_s {max_gap_s:g}): a violation there would go unseen")
     tau = table[:, [column[f"tau_{j}"] for j in joint_names]]
-    positions = [f"q_{j}" for j in joint_names]
     q = table[:, [column[c] for c in positions]] if all(c in column for c in positions) else None
     if torque_limit is not None:
         ratio = np.max(np.abs(tau), axis=0) / np.asarray(torque_limit, dtype=float)
@@ -83,3 +90,11 @@ def read_torque_log(path: str, joint_names, duration: float, max_gap_s: float, t
             raise PlantError(f"{path}: tau_{joint_names[worst]} reaches {ratio[worst]:.3g}× its limit: "
                              f"is the log in N·m?")
     return t, tau, q, outside
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

@@ -33,6 +33,7 @@ Fault, no TPDO within the timeout, a node that does not reach Operation Enabled
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
 import time
@@ -163,10 +164,17 @@ class CanServoPlant(Plant):
             kwargs.update(host="127.0.0.1", port=port, tcp_tune=True)
         elif interface not in ("virtual", "socketcan"):     # socketcan's bitrate is set with ip link
             kwargs["bitrate"] = bitrate
+        # python-can's socketcand client logs a warning at every connection attempt for 10 s
+        # (15 MB on stderr when nothing listens); the one-line error below says it once.
+        quiet = logging.getLogger("can.interfaces.socketcand")
+        level = quiet.level
+        quiet.setLevel(logging.ERROR)
         try:
             self._bus = can.Bus(**kwargs)
         except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
             raise PlantError(f"can-servo plant: cannot open the {interface} bus {channel!r}: {exc}") from None
+        finally:
+            quiet.setLevel(level)
         try:
             if self.simulate:
                 self._sim = self._start_simulator(mismatch, sim_faults)
