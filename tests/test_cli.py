@@ -262,12 +262,34 @@ def test_files_named_in_a_config_are_found_from_its_folder(tmp_path, monkeypatch
     ("[limits]\njerk = [1]\n", "unknown limit 'jerk'"),
     ("[limits]\ntorque = 'x'\n", "limits.torque must be a list"),
     ("grid = 'big'\n", "NxM"),
+    ("max-interactions = 3\nmax_interactions = 5\n", "'max-interactions' and 'max_interactions' are the same"),
+    ("[plant_options]\nsettle-s = 0.1\nsettle_s = 0.2\n", "[plant_options] gives 'settle_s' twice"),
 ])
 def test_bad_config_files(tmp_path, text, fragment):
     cfg = tmp_path / "bad.toml"
     cfg.write_text(text)
     _one_line_error(_plan("--config", str(cfg)), fragment)
     _one_line_error(_plan("--config", str(tmp_path / "none.toml")), "config file not found")
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--vel-limit", "1_0,3,3,3,3,3"], "must be comma-separated numbers, got '1_0,3,3,3,3,3'"),
+    (["--acc-limit", "\u0661,3,3,3,3,3"], "must be comma-separated numbers"),
+])
+def test_numbers_python_reads_but_a_person_does_not_write_are_refused(args, fragment):
+    """float("1_0") is 10 and float("١") (an Arabic-Indic one) is 1: a typo would become a limit."""
+    _one_line_error(_plan(*args, "--learner", "dp"), fragment)
+
+
+@pytest.mark.parametrize("name, text, fragment", [
+    ("p.csv", "0,0,0,0,0,0\n0.1,1_0,0,0,0,0\n", "line 2 has a value that is not a number"),
+    ("p.csv", "0,0,0,0,0,0\n0.1,\u0661,0,0,0,0\n", "line 2 has a value that is not a number"),
+    ("p.json", '{"q": [[0,0,0,0,0,0], [true,0,0,0,0,0]]}', "waypoints must be lists of numbers"),
+])
+def test_waypoints_are_plain_numbers(tmp_path, name, text, fragment):
+    target = tmp_path / name
+    target.write_text(text, encoding="utf-8")
+    _one_line_error(_plan("--path", str(target), "--learner", "dp"), fragment)
 
 
 def test_spline_overshooting_a_position_limit_is_refused(tmp_path, robot):

@@ -68,8 +68,12 @@ def load_config(file: str) -> dict:
     text = read_text(file, "config file", ConfigError)
     data = parse_toml(text, file)
     out: dict = {}
+    spelled: dict = {}
     for raw_key, value in data.items():
         key = raw_key.replace("-", "_")
+        if key in spelled:          # max-interactions and max_interactions: one option, given twice
+            raise ConfigError(f"{file}: '{spelled[key]}' and '{raw_key}' are the same option: give it once")
+        spelled[key] = raw_key
         if key in TABLES:
             if not isinstance(value, dict):
                 raise ConfigError(f"{file}: '{raw_key}' must be a table ([{raw_key}])")
@@ -88,7 +92,12 @@ def load_config(file: str) -> dict:
         if kinds == ("a table",):
             if not isinstance(value, dict):
                 raise ConfigError(f"{file}: '{raw_key}' must be a table ([{raw_key}])")
-            value = {k.replace("-", "_"): v for k, v in value.items()}
+            table = {}
+            for k, v in value.items():
+                if k.replace("-", "_") in table:
+                    raise ConfigError(f"{file}: [{raw_key}] gives '{k}' twice (- and _ spell the same key)")
+                table[k.replace("-", "_")] = v
+            value = table
         elif not accepts(kinds, value):
             raise ConfigError(f"{file}: '{raw_key}' has the wrong type ({type(value).__name__}; "
                               f"it takes {' or '.join(kinds)})")

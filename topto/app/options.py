@@ -20,7 +20,7 @@ import json
 from dataclasses import InitVar, dataclass, field
 from typing import Any
 
-from topto.core.checks import check_number, describe_range
+from topto.core.checks import check_number, describe_range, parse_number
 from topto.core.errors import ConfigError
 
 __all__ = ["Option", "PlanConfig", "OPTIONS", "ALIASES", "KINDS", "option", "check_config", "canonical_fields",
@@ -374,7 +374,7 @@ def parse_floats(text: str | None, what: str) -> list[float] | None:
     if text is None:
         return None
     try:
-        return [float(v) for v in text.replace(";", ",").split(",")]
+        return [parse_number(v) for v in text.replace(";", ",").split(",")]
     except ValueError:
         raise ConfigError(f"{what} must be comma-separated numbers, got '{text}'") from None
 

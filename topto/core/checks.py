@@ -12,10 +12,36 @@ from __future__ import annotations
 
 import math
 import numbers
+import re
 
 from topto.core.errors import ConfigError
 
-__all__ = ["is_number", "check_number", "describe_range"]
+__all__ = ["is_number", "check_number", "describe_range", "parse_number", "has_bool"]
+
+#: A decimal number as a file or a command line writes it, ASCII digits only.
+_DECIMAL = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf|infinity)", re.IGNORECASE | re.ASCII)
+
+
+def parse_number(text: str) -> float:
+    """``float(text)`` for a plain decimal (surrounding blanks allowed), nothing else.
+
+    Python's ``float`` also reads ``"1_0"`` as 10 and ``"١"`` (an Arabic-Indic digit) as 1:
+    a typo or a pasted character would silently become a limit or a waypoint.
+
+    Raises:
+        ValueError: ``text`` is not a decimal number.
+    """
+    stripped = text.strip()
+    if not _DECIMAL.fullmatch(stripped):
+        raise ValueError(f"not a number: {text!r}")
+    return float(stripped)
+
+
+def has_bool(data) -> bool:
+    """Whether ``data`` (nested lists) holds a bool: JSON ``true`` is not the number 1."""
+    if isinstance(data, list):
+        return any(has_bool(v) for v in data)
+    return isinstance(data, bool)
 
 
 def is_number(value, *, integer: bool = False) -> bool:

@@ -19,6 +19,7 @@ import os
 
 import numpy as np
 
+from topto.core.checks import has_bool, parse_number
 from topto.core.errors import PathError, read_text
 from topto.paths.spline import SplinePath
 
@@ -48,6 +49,8 @@ def _parse_json(text: str, file: str):
     else:
         rows = data
     try:
+        if has_bool(rows) or has_bool(s):
+            raise TypeError("true/false is not a number")
         q = np.array(rows, dtype=float)
         s = None if s is None else np.array(s, dtype=float)
     except (TypeError, ValueError, OverflowError):
@@ -69,7 +72,7 @@ def _parse_csv(text: str, file: str):
         raise PathError(f"{file}: the file holds no waypoints")
     header = None
     try:
-        [float(c) for c in rows[0]]
+        [parse_number(c) for c in rows[0]]
     except ValueError:
         header = [c.strip() for c in rows[0]]
         rows = rows[1:]
@@ -79,7 +82,7 @@ def _parse_csv(text: str, file: str):
         if len(row) != width:
             raise PathError(f"{file}: line {k} has {len(row)} values, expected {width}")
         try:
-            values.append([float(c) for c in row])
+            values.append([parse_number(c) for c in row])
         except ValueError:
             raise PathError(f"{file}: line {k} has a value that is not a number") from None
         if not all(np.isfinite(values[-1])):      # as the JSON reader: finite numbers only

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from topto.core.checks import parse_number
 from topto.core.errors import PlantError, read_text
 
 __all__ = ["read_torque_log"]
@@ -50,7 +51,7 @@ def read_torque_log(path: str, joint_names, duration: float, max_gap_s: float, t
         if len(cells) != len(header):
             raise PlantError(f"{path}: row {number} has {len(cells)} values, the header {len(header)}")
         try:
-            rows.append([float(cells[i]) for i in index])
+            rows.append([parse_number(cells[i]) for i in index])
         except ValueError:
             bad = next(c for c, i in zip(used, index, strict=True) if not _is_float(cells[i]))
             raise PlantError(f"{path}: row {number}, column {bad} is not a number") from None
@@ -94,7 +95,7 @@ def read_torque_log(path: str, joint_names, duration: float, max_gap_s: float, t
 
 def _is_float(text: str) -> bool:
     try:
-        float(text)
+        parse_number(text)
     except ValueError:
         return False
     return True
