@@ -50,15 +50,68 @@ def reference(tmp_path_factory):
     return result
 
 
-def _run_or_resume(out: str) -> None:
-    """The child: start the run, or resume it when it was started already."""
+def _run_or_resume(out: str, log: str, commits: int, offset: int, how: str) -> None:
+    """The child: start the run, or resume it when it was started already, and SIGKILL itself at an event.
+
+    Events, in the order ``plan`` meets them: a stage starts (set-up, a run, relearning), a chunk of
+    learning episodes is done, a run-directory file is written (atomically), a run's folder is
+    committed. The kill is at the ``offset``-th event after this child's ``commits``-th commit (from
+    its start if 0): ``before`` or ``after`` the event, or (a write) ``torn``: half the file in its
+    temporary, as a kill in the middle of the write leaves it. Each event is logged to ``log`` first.
+    """
+    import tempfile
+    import traceback
+
+    import topto.core.files as files
+    import topto.runs.checkpoint as checkpoint
+
+    fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+    seen = {"events": 0, "commits": 0, "from": 0 if commits == 0 else None}     # from: the commits-th commit
+
+    def event(kind: str, what: str, act=lambda: None, torn=None):
+        here = seen["from"] is not None and seen["events"] == seen["from"] + offset
+        when = "before" if how == "torn" and torn is None else how        # only a write is torn
+        os.write(fd, f"{seen['events']} {kind} {what}{f' KILL {when}' if here else ''}\n".encode())
+        seen["events"] += 1
+        if here and when == "torn":
+            torn()
+        if here and when != "after":
+            os.kill(os.getpid(), signal.SIGKILL)
+        result = act()
+        if kind == "commit":
+            seen["commits"] += 1
+            if seen["commits"] == commits:
+                seen["from"] = seen["events"]
+        if here:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return result
+
+    write, commit = files.atomic_write_bytes, checkpoint.InteractionWriter.commit
+
+    def atomic_write_bytes(path: str, data: bytes) -> None:
+        def torn():
+            folder = os.path.dirname(os.path.abspath(path))
+            os.makedirs(folder, exist_ok=True)
+            tmp, _ = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+            os.write(tmp, data[:len(data) // 2])
+
+        event("write", os.path.relpath(path, out), lambda: write(path, data), torn)
+
+    # In this child only (it never returns): every file of the run directory goes through these.
+    files.atomic_write_bytes = checkpoint.atomic_write_bytes = atomic_write_bytes
+    checkpoint.InteractionWriter.commit = lambda self: event("commit", os.path.basename(self.final),
+                                                             lambda: commit(self))
+    calls = dict(stage=lambda message: event("stage", message),
+                 progress=lambda done, cap: event("learn", f"{done} episodes"))
     try:
         if os.path.exists(os.path.join(out, "plan.json")):
-            plan(resume_config(out), resume=True)
+            plan(resume_config(out), resume=True, **calls)
         else:
-            plan(PlanConfig(**CONFIG, out=out))
-    finally:
-        os._exit(0)
+            plan(PlanConfig(**CONFIG, out=out), **calls)
+    except BaseException:
+        traceback.print_exc()
+        os._exit(1)
+    os._exit(0)
 
 
 def _check_consistent(out: str, reference, at_least: int) -> int:
@@ -83,22 +136,39 @@ def test_fifty_random_kills_lose_nothing_and_end_at_the_uninterrupted_result(tmp
     out = str(tmp_path / "run")
     fork = multiprocessing.get_context("fork")
     rng = random.Random(7)
-    complete, progress = 0, []
-    earliest = 0.2          # [s] after the fork; tuned as it goes (the machine may be busy)
-    for _ in range(50):
-        child = fork.Process(target=_run_or_resume, args=(out,))
+    total = len(reference.interactions)
+    complete, progress, finished, whole, credit = 0, [], 0, None, -0.5
+    for kill in range(50):
+        # Every kill is placed by an event, never by the clock. Each child lets `commits` runs commit,
+        # paced so that every run is complete by kill 45 (the first two kills before run 0); then it dies
+        # `offset` events on: in a run (~13 events from the summary after a commit through relearning
+        # and the run's files to the next commit), in set-up or learning step 1 (~12, no step 1 yet), or
+        # in a resumed child's set-up, relearning and run (~28). Once every run is complete, the kills
+        # land in the last 3 of the `whole` events a finished run's child has: its summary writing.
+        credit += (total - complete) / max(1, 45 - kill)
+        commits = int(credit)
+        credit -= commits
+        fresh = not os.path.exists(os.path.join(out, STEP1_FILE))
+        window = 13 if commits else 12 if fresh else 28
+        offset = rng.randrange(window) if complete < total or whole is None else whole - 1 - rng.randrange(3)
+        how = rng.choice(("before", "after", "torn"))
+        log = str(tmp_path / f"events-{kill:02d}.log")
+        child = fork.Process(target=_run_or_resume, args=(out, log, commits, offset, how))
         child.start()
-        # ~0.3 s of set-up (the kernels are compiled already), then ~55 ms a run: a kill
-        # lands in set-up, learning, a run on the plant or a commit.
-        time.sleep(rng.uniform(earliest, earliest + 0.12))
-        os.kill(child.pid, signal.SIGKILL)
         child.join()
+        with open(log, encoding="utf-8") as fh:
+            events = fh.read().splitlines()
+        killed = bool(events) and " KILL " in events[-1]
+        assert child.exitcode == (-signal.SIGKILL if killed else 0), f"the child failed after {events[-1:]}"
         before, complete = complete, _check_consistent(out, reference, complete)
         progress.append(complete - before)
-        # Aim at a complete run every third kill or so, so that the 50 kills spread over the run.
-        earliest = min(max(earliest + (-0.02 if complete > before else 0.01), 0.05), 2.0)
-    print("complete runs gained per kill:", progress)
-    total = len(reference.interactions)
+        if not killed:
+            finished += 1
+            whole = len(events) if before == total else whole      # a finished run's events
+        print(f"kill {kill:2d}: {'event ' + events[-1] if killed else f'none, finished after {len(events)} events'}"
+              f" -> {complete - before} run(s) gained, {complete} complete")
+    torn = sum(name.startswith(".tmp-") for _, _, names in os.walk(out) for name in names)
+    print("complete runs gained per kill:", progress, f"({finished} children finished, {torn} torn temporaries)")
     mid_run = sum(1 for gained in np.cumsum(progress) if gained < total)
     assert complete >= 5 and mid_run >= 40, f"the kills should land in the run: {progress}"
     result = plan(resume_config(out), resume=True)
@@ -214,15 +284,37 @@ def test_the_topto_command_killed_or_interrupted_mid_loop_resumes_to_the_same_re
     assert summary["resumed"][-1]["after_runs"] == done
 
 
+#: The ``topto`` command, but step 1's first chunk of learning episodes (``plan``'s ``progress``) says
+#: so on stdout and waits there for a signal: Ctrl-C then lands while learning, however fast the machine.
+_LEARNING_WAITS = """
+import signal
+import topto.app.plan as api
+from topto.app.cli import main
+
+plan = api.plan
+
+def waiting(config, *, progress=None, **kwargs):
+    def learning(done, total):
+        if progress is not None:
+            progress(done, total)
+        print("learning step 1", flush=True)
+        signal.pause()
+    return plan(config, progress=learning, **kwargs)
+
+api.plan = waiting
+main()
+"""
+
+
 def test_ctrl_c_while_learning_step_1_says_how_to_resume(tmp_path):
     out = str(tmp_path / "run")
     pytest.importorskip("topto_qlearning")
-    # q-learning (a plugin the README installs) learns the cosine for ~4 s.
+    # q-learning (a plugin the README installs) learns the cosine for ~4 s: SIGINT after its first chunk.
     env = {k: v for k, v in os.environ.items() if k != "TOPTO_DISABLE_PLUGIN_AUTOLOAD"}
-    proc = _topto("plan", "--path", "cosine", "--plant", "pinocchio", "--learner", "q-learning",
-                  "--no-figures", "--out", out, env=env)
-    _wait_for(os.path.join(out, "plan.json"), proc)      # written just before learning starts
-    time.sleep(0.2)
+    proc = subprocess.Popen([sys.executable, "-c", _LEARNING_WAITS, "plan", "--path", "cosine", "--plant",
+                             "pinocchio", "--learner", "q-learning", "--no-figures", "--out", out],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    assert proc.stdout.readline() == "learning step 1\n", proc.communicate()
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "Traceback" not in err, err
