@@ -247,3 +247,97 @@ def test_kill_9_of_the_sweep_leaves_no_worker_running(sweep_file, tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
+
+
+HANGS = '''"""A learner whose learn() never returns: a case that hangs (a deadlock, a driver stuck on a read)."""
+import threading
+
+from topto import hookimpl
+from topto.learners.base import Learner
+
+
+class Hangs(Learner):
+    name = "hangs-forever"
+
+    def learn(self, problem, *, state=None, progress=None):
+        threading.Event().wait()          # nothing ever sets it
+
+
+@hookimpl
+def register_learners(register):
+    register("hangs-forever", Hangs, summary="test: never returns")
+'''
+
+
+@pytest.fixture
+def hanging_learner(tmp_path, monkeypatch):
+    """The learner 'hangs-forever', from a throwaway installed plugin that the sweep's spawn
+    workers find as the sweep's process does (entry points on sys.path, autoload on)."""
+    import topto.plugins.registry
+
+    folder = tmp_path / "plugin"
+    info = folder / "topto_hangs-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: topto-hangs\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[topto]\ntopto-hangs = topto_hangs_test\n")
+    (folder / "topto_hangs_test.py").write_text(HANGS)
+    monkeypatch.syspath_prepend(str(folder))                   # spawn passes sys.path to the workers
+    monkeypatch.delenv("TOPTO_DISABLE_PLUGIN_AUTOLOAD", raising=False)
+    monkeypatch.setattr(topto.plugins.registry, "_REGISTRY", None)    # rebuilt with it; restored after
+    yield "hangs-forever"
+    sys.modules.pop("topto_hangs_test", None)
+
+
+def test_a_case_that_hangs_is_stopped_at_its_timeout_and_the_others_go_on(hanging_learner, tmp_path):
+    psutil = pytest.importorskip("psutil")
+    file = tmp_path / "s.toml"
+    file.write_text(f'[axes]\nlearner = ["dp", "{hanging_learner}"]\n'
+                    '[fixed]\nplant = "pinocchio"\ngrid = "60x40"\nmax_interactions = 1\n')
+    out = tmp_path / "out"
+    me = psutil.Process()
+    before = {p.pid for p in me.children(recursive=True)}
+
+    def sweep(timeout: int):
+        result = CliRunner().invoke(app, ["sweep", str(file), "--out", str(out), "--workers", "2",
+                                          "--case-timeout", str(timeout)])
+        # The sweep has returned: its workers, the killed one included, are gone and reaped (the
+        # resource tracker is multiprocessing's, one per process for its lifetime).
+        left = [p for p in me.children(recursive=True)
+                if p.pid not in before and "resource_tracker" not in " ".join(p.cmdline())]
+        assert not left, [p.cmdline() for p in left]
+        assert result.exit_code == 1, result.output            # a case failed: the sweep says so
+        rows = {r["learner"]: r for r in _table(str(out)).values()}
+        hung = rows[hanging_learner]
+        assert (hung["status"], hung["error"]) == ("failed", f"timeout after {timeout} s")
+        assert f"failed: timeout after {timeout} s" in result.stderr
+        return rows["dp"]
+
+    # Only the hung case must run past the timeout: the other's time depends on the machine (a cold
+    # numba cache, a loaded CPU), so the timeout doubles until it fits — each sweep resumes the last.
+    timeout = 2
+    while sweep(timeout)["status"] not in ("violation-free", "max-interactions"):
+        assert timeout < 64, "the normal case never finished"
+        timeout *= 2
+    # Running it again keeps the finished case and retries the timed-out one (it hangs again).
+    cases = out / "cases"
+    stamps = {d.name: (d / "case.json").stat().st_mtime_ns for d in cases.iterdir()}
+    assert sweep(timeout)["status"] in ("violation-free", "max-interactions")
+    again = {d.name: (d / "case.json").stat().st_mtime_ns for d in cases.iterdir()}
+    (kept,) = [d for d in stamps if d.startswith("dp_")]
+    assert again[kept] == stamps[kept] and all(again[d] != stamps[d] for d in stamps if d != kept)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--case-timeout", "0"], "--case-timeout must be a number > 0 s, got 0.0"),
+    (["--case-timeout", "-1"], "--case-timeout must be a number > 0 s"),
+    (["--case-timeout", "nan"], "--case-timeout must be a number > 0 s, got nan"),
+    (["--case-timeout", "soon"], "Invalid value for '--case-timeout'"),
+    (["--case-timeout", "5", "--workers", "0"], "--case-timeout needs worker processes (--workers 1 or more)"),
+    (["--case-timeout", "5", "--scheduler", "tcp://127.0.0.1:1"], "--case-timeout works on the local pool only"),
+])
+def test_a_bad_case_timeout_is_one_line_before_anything_runs(sweep_file, tmp_path, args, message):
+    proc = subprocess.run([sys.executable, "-m", "topto.app.cli", "sweep", sweep_file, "--out", str(tmp_path / "out"),
+                           *args], capture_output=True, text=True)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and message in lines[0], proc.stderr
+    assert not (tmp_path / "out").exists()

@@ -281,15 +281,20 @@ def sweep(
     scheduler: Optional[str] = typer.Option(
         None, help="Dask scheduler address (e.g. tcp://127.0.0.1:8786): run the cases there."),
     max_cases: int = typer.Option(1000, "--max-cases", help="Refuse a sweep of more cases than this."),
+    case_timeout: Optional[float] = typer.Option(
+        None, "--case-timeout", metavar="SECONDS",
+        help="Stop a case running longer than this (its worker is killed; the case fails with "
+             "'timeout after N s' and is retried by the next run). Local workers only."),
 ):
     """Run many plans — the product of the sweep file's axes — and tabulate them in one
     results.csv; running it again resumes (finished cases are kept). Exit status 1 when a
     case failed (every other case still ran)."""
     from rich.live import Live
 
-    from topto.app.sweep import FINISHED, load_sweep, prepare_out, run_sweep
+    from topto.app.sweep import FINISHED, check_case_timeout, load_sweep, prepare_out, run_sweep
     from topto.core.checks import check_number
 
+    case_timeout = check_case_timeout(case_timeout, workers, scheduler)
     cases = load_sweep(file, max_cases=check_number(max_cases, "--max-cases", 1, integer=True))
     prepare_out(out_dir)
     where = f"Dask at {scheduler}" if scheduler else (f"{workers} worker(s)" if workers else "this process")
@@ -307,7 +312,8 @@ def sweep(
             if err.is_terminal:
                 live.update(state["text"], refresh=True)
 
-        rows = run_sweep(cases, out_dir, workers=workers, scheduler=scheduler, on_update=update)
+        rows = run_sweep(cases, out_dir, workers=workers, scheduler=scheduler, on_update=update,
+                         case_timeout=case_timeout)
     if not err.is_terminal:
         err.print(state["text"], markup=False)
     failed = [r for r in rows if r and r.get("status") not in FINISHED]

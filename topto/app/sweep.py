@@ -22,6 +22,12 @@ writes) with ``case.json`` (its axis values, status, error and figures), and
 ``DIR/results.csv`` is the tidy table of all cases, one row each. Running the same
 sweep again resumes it: finished cases are kept, the others continue from their last
 complete run (durable runs). Results do not depend on the executor: every case is seeded.
+
+On the local pool, ``case_timeout`` (``--case-timeout``) bounds each case's wall time: a case
+still running after it has its worker killed (a new one takes its place), is recorded as
+failed ("timeout after N s") and is run again, from its last complete run, by the next
+sweep. Cases in this process (``--workers 0``) and on Dask cannot be stopped safely: the
+option is refused there.
 """
 
 from __future__ import annotations
@@ -35,14 +41,16 @@ import json
 import math
 import os
 import time
+from collections import deque
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 from topto.core.checks import check_number
 from topto.core.errors import ConfigError, Interrupted, ToptoError, first_line, parse_toml, read_text
 from topto.core.files import atomic_write, write_json
 
-__all__ = ["Sweep", "load_sweep", "run_sweep", "run_case", "RESULT_COLUMNS", "read_results", "figures_by_case"]
+__all__ = ["Sweep", "load_sweep", "run_sweep", "run_case", "check_case_timeout", "RESULT_COLUMNS", "read_results",
+           "figures_by_case"]
 
 SWEEP_FILE = "sweep.json"
 RESULTS_FILE = "results.csv"
@@ -237,6 +245,24 @@ def run_case(case: dict, out: str) -> dict:
     return row
 
 
+def _lost_case(out: str, error: str, wall_s: float | None = None) -> dict:
+    """The row of a case whose worker was killed (timeout) or died: failed, with the figures of
+    its complete runs, written to its ``case.json`` as run_case writes a failed case's."""
+    row: dict = {"status": "failed", "error": error}
+    summary = _read_json(os.path.join(out, "summary.json"))
+    if isinstance(summary, dict):
+        try:
+            row.update({k: v for k, v in _figures(summary).items() if k != "status"})
+        except (AttributeError, TypeError):    # a summary cut short: the error alone
+            pass
+    row["wall_s"] = wall_s
+    try:
+        write_json(os.path.join(out, CASE_FILE), row)
+    except OSError:                   # the row still reaches results.csv
+        pass
+    return row
+
+
 def _finished_row(out: str) -> dict | None:
     row = _read_json(os.path.join(out, CASE_FILE))
     return row if row and row.get("status") in FINISHED else None
@@ -278,16 +304,39 @@ def prepare_out(out: str) -> None:
         raise ConfigError(f"cannot create the sweep folder {out}: {exc.strerror or exc}") from None
 
 
+def check_case_timeout(case_timeout, workers: int = 1, scheduler: str | None = None) -> float | None:
+    """``--case-timeout`` checked: a number of seconds > 0 on the local pool, None for none.
+
+    Raises:
+        ConfigError: one line: not a finite number > 0, or asked of ``--workers 0`` or Dask,
+            where a running case cannot be stopped.
+    """
+    if case_timeout is None:
+        return None
+    seconds = float(check_number(case_timeout, "--case-timeout", 0, lo_open=True, unit="s"))
+    if scheduler is not None:
+        raise ConfigError("--case-timeout works on the local pool only: Dask cannot stop a running case "
+                          "(drop --scheduler or --case-timeout)")
+    if workers == 0:
+        raise ConfigError("--case-timeout needs worker processes (--workers 1 or more): "
+                          "a case running in this process cannot be stopped")
+    return seconds
+
+
 def run_sweep(sweep: Sweep, out: str, *, workers: int = 1, scheduler: str | None = None,
-              on_update: Callable[[dict], None] | None = None) -> list[dict]:
+              on_update: Callable[[dict], None] | None = None, case_timeout: float | None = None) -> list[dict]:
     """Run every case not finished yet; write ``results.csv``; return the rows in case order.
 
     Args:
         workers: Local processes (0: one after another in this process).
         scheduler: Address of a Dask scheduler (``tcp://127.0.0.1:8786``): run there instead.
         on_update: ``on_update({"done", "running", "failed", "total"})`` as cases start and end.
+        case_timeout: Seconds a case may run on the local pool (None: no limit); one running
+            longer is killed and recorded as failed ("timeout after N s"). Refused with
+            ``workers=0`` and with a scheduler (see :func:`check_case_timeout`).
     """
     check_number(workers, "--workers", 0, 256, integer=True)
+    case_timeout = check_case_timeout(case_timeout, workers, scheduler)
     prepare_out(out)
     _record_sweep(sweep, out)
     folders = [os.path.join(os.path.abspath(out), "cases", sweep.case_id(c)) for c in sweep.cases]
@@ -312,33 +361,148 @@ def run_sweep(sweep: Sweep, out: str, *, workers: int = 1, scheduler: str | None
             update(dict(count))
             finished(k, run_case(sweep.cases[k], folders[k]))
     else:
-        _run_pool(sweep, folders, todo, workers, count, update, finished)
+        _run_pool(sweep, folders, todo, workers, count, update, finished, case_timeout)
     _write_results(sweep, out, rows)
     return rows
 
 
-def _run_pool(sweep, folders, todo, workers, count, update, finished) -> None:
+@dataclass
+class _Worker:
+    """One pool process and the end of its pipe; ``case``: the index of the case it runs."""
+
+    process: Any
+    conn: Any
+    ready: bool = False
+    case: int | None = None
+    started: float = 0.0
+
+
+def _run_pool(sweep, folders, todo, workers, count, update, finished, case_timeout=None) -> None:
+    """The local pool: at most ``workers`` processes, each running one case at a time.
+
+    Our own pool rather than ProcessPoolExecutor's: a case past ``case_timeout`` is stopped by
+    killing its worker, and a worker that is killed or dies fails its own case only (a new
+    worker takes the next one), where the executor's pool breaks and fails every queued case.
+    """
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing.connection import wait
 
     # spawn: a fresh interpreter per worker, as on a cluster (no state forked from this one).
     # Workers ignore Ctrl-C and die with the sweep's process (see _worker_start).
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_worker_start, initargs=(os.getpid(),))
+    context = multiprocessing.get_context("spawn")
+    queue = deque(todo)
+    pool: list[_Worker] = []
+
+    def spawn() -> _Worker:
+        ours, theirs = context.Pipe()
+        process = context.Process(target=_worker_main, args=(theirs, os.getpid()), name="topto-sweep-worker")
+        process.start()
+        theirs.close()
+        return _Worker(process, ours)
+
+    def retire(worker: _Worker, kill: bool = False) -> None:
+        pool.remove(worker)
+        if not kill:                  # told to stop: it exits, unless a thread a case left holds it
+            worker.process.join(10)
+        worker.process.kill()         # (a no-op on a process that has ended)
+        worker.process.join()
+        worker.conn.close()
+
+    def stop_idle() -> None:
+        for worker in [w for w in pool if w.ready and w.case is None]:
+            try:
+                worker.conn.send(None)            # nothing left for it: it exits
+            except OSError:                       # it died: retire() reaps it
+                pass
+            retire(worker)
+
+    def lost(worker: _Worker, error: str) -> None:
+        k = worker.case
+        retire(worker, kill=True)
+        if k is not None:
+            finished(k, _lost_case(folders[k], error, time.monotonic() - worker.started))
+
     try:
-        futures = {pool.submit(run_case, sweep.cases[k], folders[k]): k for k in todo}
-        count["running"] = min(workers, len(todo))
-        update(dict(count))
-        for future in as_completed(futures):
-            finished(futures[future], _result_or_error(future))
+        while queue or any(w.case is not None for w in pool):
+            busy = sum(w.case is not None for w in pool)
+            while len(pool) < min(workers, busy + len(queue)):
+                pool.append(spawn())
+            started = False
+            for worker in pool:
+                if worker.ready and worker.case is None and queue:
+                    k = queue.popleft()
+                    worker.conn.send((sweep.cases[k], folders[k]))
+                    worker.case, worker.started = k, time.monotonic()
+                    count["running"] += 1
+                    started = True
+            if started:
+                update(dict(count))
+            if not queue:
+                stop_idle()
+            deadlines = [w.started + case_timeout for w in pool if w.case is not None and case_timeout]
+            # (at most an hour at a time: select() refuses a timeout of years)
+            wait_s = min(max(0.0, min(deadlines) - time.monotonic()), 3600.0) if deadlines else None
+            wait([w.conn for w in pool] + [w.process.sentinel for w in pool], wait_s)
+            for worker in list(pool):
+                ended = False
+                if worker.conn.poll():
+                    try:
+                        kind, value = worker.conn.recv()
+                    except (EOFError, OSError):       # its end of the pipe closed: it ended
+                        ended = True
+                    else:
+                        if kind == "ready":
+                            worker.ready = True
+                        else:
+                            k, worker.case = worker.case, None
+                            finished(k, value if kind == "row" else
+                                     {"status": "failed", "error": f"worker failed: {value}"})
+                        continue
+                if ended or not worker.process.is_alive():
+                    worker.process.join()
+                    code = worker.process.exitcode
+                    if not worker.ready:
+                        raise ToptoError(f"a sweep worker ended as it started (exit code {code})")
+                    lost(worker, f"worker failed: its process ended (exit code {code})")
+                elif (worker.case is not None and case_timeout
+                      and time.monotonic() - worker.started >= case_timeout):
+                    lost(worker, f"timeout after {case_timeout:.10g} s")
+        stop_idle()
     except BaseException:
         # Ctrl-C or kill: no new case starts, the running ones stop (their complete runs are
         # on disk; a rerun resumes them).
-        for process in list(getattr(pool, "_processes", {}).values()):
-            process.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
+        for worker in pool:
+            worker.process.terminate()
+        for worker in pool:
+            worker.process.join(5)
+            if worker.process.is_alive():
+                worker.process.kill()
+                worker.process.join()
         raise
-    pool.shutdown()
+    finally:
+        for worker in list(pool):         # none left but after an error
+            retire(worker, kill=True)
+
+
+def _worker_main(conn, parent: int) -> None:
+    """A pool worker: after its imports it says it is ready, then runs the cases it is sent
+    (``(case, out)``; None: stop) and answers each with ``("row", row)`` or ``("error", text)``."""
+    _worker_start(parent)
+    import topto.app.plan  # noqa: F401 — what every case imports: not on a case's clock
+
+    conn.send(("ready", None))
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):           # the sweep's process is gone
+            return
+        if task is None:
+            return
+        try:
+            answer = ("row", run_case(*task))
+        except BaseException as exc:  # noqa: BLE001 — reported as this case's failure
+            answer = ("error", f"{type(exc).__name__}: {first_line(exc)}")
+        conn.send(answer)
 
 
 def _worker_start(parent: int) -> None:
