@@ -360,6 +360,32 @@ def report(run_dir: str = typer.Argument(..., help="A run directory of topto pla
 
 @app.command()
 @reports_errors
+def export(
+    run_dir: str = typer.Argument(..., help="A run directory of topto plan."),
+    fmt: str = typer.Option(..., "--format", metavar="FORMAT",
+                            help="ros2-yaml, ros2-json (trajectory_msgs/JointTrajectory), csv or npz "
+                                 "(trajectory.csv's columns and the measured tau_<joint>)."),
+    rate: Optional[float] = typer.Option(None, "--rate", metavar="HZ",
+                                         help="Sample rate [Hz], at most 1e6 (default: 1 / the run's "
+                                              "control period)."),
+    run: Optional[int] = typer.Option(None, "--run", metavar="K",
+                                      help="Export run K, interactions/<K>/ (0: step 1's trajectory) "
+                                           "instead of the final run."),
+    output: str = typer.Option(..., "-o", "--output", metavar="FILE", help="File to write (atomically)."),
+):
+    """Write a run's trajectory (the final one, or --run K's) for a controller: checked against the
+    run's velocity and acceleration limits at every exported point, refused if any is over."""
+    from topto.app.export import export as run_export
+
+    result = run_export(run_dir, fmt, output, rate=rate, run=run)
+    which = f"run {result.k}" + (", the final one" if result.final else "") + (", step 1's" if result.k == 0 else "")
+    err.print(f"topto export: {which}: {result.points} points at {result.rate:g} Hz over T = {result.duration:.4f} s"
+              f"{', with measured torques' if result.torques else ''}", markup=False)
+    out.print(result.file, markup=False)
+
+
+@app.command()
+@reports_errors
 def plugins(as_json: bool = typer.Option(False, "--json", help="Print as JSON.")):
     """List every plugin with its version and what it registers."""
     from topto.plugins import get_registry
