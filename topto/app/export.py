@@ -39,6 +39,7 @@ from topto.core.files import atomic_write_bytes, csv_text
 from topto.core.problem import available_memory
 from topto.core.safety import MAX_SAMPLES, SafetyError, check_sample_count
 from topto.core.trajectory import Trajectory, TrajectorySample
+from topto.runs.checkpoint import STEP1_FILE, committed_folders, read_checkpoint
 from topto.runs.layout import trajectory_columns
 
 __all__ = ["FORMATS", "MAX_RATE", "RunTrajectory", "ExportResult", "export", "load_run_trajectory",
@@ -219,7 +220,6 @@ def _limits(summary: dict, dof: int, file: str) -> tuple[np.ndarray, np.ndarray]
 
 def select_run(run_dir: str, summary: dict, run: int | None) -> tuple[int, bool, str | None]:
     """The run to export: ``(k, is the final one, its folder or None for step 1 not run on the plant)``."""
-    from topto.runs.checkpoint import STEP1_FILE, committed_folders
 
     folders = committed_folders(run_dir)           # refuses a gap and a topto 0.1.0 directory
     final = summary.get("final")
@@ -244,28 +244,6 @@ def select_run(run_dir: str, summary: dict, run: int | None) -> tuple[int, bool,
     raise ConfigError(f"{run_dir} has no run {k}: {span}")
 
 
-def read_checkpoint(file: str) -> tuple[dict, dict]:
-    """The JSON header and arrays of a learning-result checkpoint (``learned.npz``, ``step1.npz``);
-    plain arrays only (``allow_pickle=False``): nothing in the file can run."""
-    from topto.runs.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_SCHEMA
-
-    if not os.path.isfile(file):
-        raise ConfigError(f"{file} is missing: the run directory is incomplete")
-    try:
-        with np.load(file, allow_pickle=False) as z:
-            arrays = {name: z[name] for name in z.files}
-        meta = json.loads(str(arrays.pop("checkpoint")))
-        if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT or meta.get("kind") != "learned":
-            raise ValueError("not a learning result")
-    except Exception as exc:   # noqa: BLE001 — any failure to read means a bad file (nothing runs)
-        raise ConfigError(f"{file} is not a topto checkpoint ({type(exc).__name__}: {_short(first_line(exc), 120)})"
-                          ) from None
-    if meta.get("schema") != CHECKPOINT_SCHEMA:
-        raise ConfigError(f"{file} was written by topto {_short(meta.get('topto_version'))} (checkpoint schema "
-                          f"{_short(meta.get('schema'), 20)}); this topto reads schema {CHECKPOINT_SCHEMA}")
-    return meta, arrays
-
-
 def time_law(file: str, summary: dict, path, where: str) -> Trajectory:
     """The trajectory of the learning result in ``file`` on ``path``, as
     :meth:`LearnResult.trajectory <topto.learners.base.LearnResult.trajectory>` builds it: the refined
@@ -273,7 +251,7 @@ def time_law(file: str, summary: dict, path, where: str) -> Trajectory:
     from topto.core.grid import PhaseGrid
     from topto.learners.base import LearnResult
 
-    meta, arrays = read_checkpoint(file)
+    meta, arrays = read_checkpoint(file, "learned")
     grid_nm = summary.get("grid")
     sd_max = summary.get("sd_max")
     try:

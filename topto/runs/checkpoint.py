@@ -44,7 +44,7 @@ from topto import __version__
 from topto.core.errors import ConfigError
 from topto.core.files import atomic_write_bytes, fsync_dir
 
-__all__ = ["CHECKPOINT_SCHEMA", "STEP1_FILE", "LEARNED_FILE", "STATE_FILE", "LEGACY_FILES", "fingerprint",
+__all__ = ["CHECKPOINT_SCHEMA", "read_checkpoint", "STEP1_FILE", "LEARNED_FILE", "STATE_FILE", "LEGACY_FILES", "fingerprint",
            "save_learned", "save_state", "load_learned", "check_run_dir", "refuse_legacy",
            "InteractionWriter", "committed_folders", "read_committed", "drop_partial", "write_run_arrays"]
 
@@ -226,9 +226,16 @@ def _dump(file: str, meta: dict, arrays: dict, fingerprint: str) -> None:
     atomic_write_bytes(file, buf.getvalue())
 
 
-def _load(file: str, fingerprint: str, kind: str) -> tuple[dict, dict]:
+def read_checkpoint(file: str, kind: str = "learned") -> tuple[dict, dict]:
+    """The JSON header and the arrays of checkpoint ``file`` of ``kind``, for reading only (an
+    export): its schema is checked, not the topto version or the problem it was learnt on."""
+    return _load(file, None, kind)
+
+
+def _load(file: str, fingerprint: str | None, kind: str) -> tuple[dict, dict]:
     """The JSON header and the arrays of checkpoint ``file``, checked against this topto
-    and problem. Nothing in the file can run: object arrays are refused and the header is JSON."""
+    and problem (``fingerprint``; None: the schema only, for reading). Nothing in the file can
+    run: object arrays are refused and the header is JSON."""
     try:
         if not zipfile.is_zipfile(file):
             raise ValueError("not an .npz")
@@ -246,11 +253,11 @@ def _load(file: str, fingerprint: str, kind: str) -> tuple[dict, dict]:
         raise ConfigError(f"{file} is missing: the run directory is incomplete") from None
     except Exception as exc:   # noqa: BLE001 — any failure to read means a bad file (nothing runs)
         raise ConfigError(f"{file} is not a topto checkpoint ({type(exc).__name__}: {_one_line(exc, 120)})") from None
-    if schema != CHECKPOINT_SCHEMA or version != __version__:
+    if schema != CHECKPOINT_SCHEMA or (fingerprint is not None and version != __version__):
         raise ConfigError(f"{file} was written by topto {_one_line(version, 40)} (checkpoint schema "
                           f"{_one_line(schema, 20)}); this is topto {__version__} (schema {CHECKPOINT_SCHEMA}): "
                           f"resume it with that version, or start a new run with another --out")
-    if meta.get("fingerprint") != fingerprint:
+    if fingerprint is not None and meta.get("fingerprint") != fingerprint:
         raise ConfigError(f"{file} belongs to another problem: the robot, path, limits or grid changed "
                           f"since that run (a path or URDF file edited?); start a new run with another --out")
     if meta.get("kind") != kind:
