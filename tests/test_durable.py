@@ -246,9 +246,16 @@ def test_a_checkpoint_of_another_version_or_problem_is_refused(tmp_path, referen
         plan(resume_config(out), resume=True)
 
 
+def _default_signals() -> None:
+    """In the child before exec: Ctrl-C and kill as a shell gives them, whatever this test process
+    inherited (a signal ignored here would be ignored by the child's Python too)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def _topto(*args, **kwargs):
     return subprocess.Popen([sys.executable, "-m", "topto.app.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kwargs)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_default_signals, **kwargs)
 
 
 def _wait_for(folder: str, proc, timeout: float = 60.0) -> None:
@@ -297,8 +304,13 @@ def waiting(config, *, progress=None, **kwargs):
     def learning(done, total):
         if progress is not None:
             progress(done, total)
+        # SIGINT held back until this waits for it (a signal.pause() misses one that lands just
+        # before it), then raised here, inside learning, as Ctrl-C at a terminal raises it.
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         print("learning step 1", flush=True)
-        signal.pause()
+        signal.sigwait({signal.SIGINT})
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        raise KeyboardInterrupt
     return plan(config, progress=learning, **kwargs)
 
 api.plan = waiting
@@ -313,7 +325,8 @@ def test_ctrl_c_while_learning_step_1_says_how_to_resume(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "TOPTO_DISABLE_PLUGIN_AUTOLOAD"}
     proc = subprocess.Popen([sys.executable, "-c", _LEARNING_WAITS, "plan", "--path", "cosine", "--plant",
                              "pinocchio", "--learner", "q-learning", "--no-figures", "--out", out],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=_default_signals)
     assert proc.stdout.readline() == "learning step 1\n", proc.communicate()
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
