@@ -141,6 +141,15 @@ def test_a_dense_cam_export_is_planned_within_the_limits_at_every_instant(tmp_pa
     sample = DPLearner().learn(problem).trajectory(problem, path).sample(1e-5)
     assert np.max(np.abs(sample.qdd) / limits["acceleration"]) <= 1.0
     assert np.max(np.abs(sample.qd) / limits["velocity"]) <= 1.0
+    # The continuous solve (torque-map's plans, the refinement, the oracles) too: its 2001
+    # points missed a 3.6× excess between them, and the gate refused the loop's third run.
+    from topto.core.topp import time_optimal
+
+    law = time_optimal(KinematicConstraints(path, limits["velocity"], limits["acceleration"]), path)
+    sample = law.sample(1e-5)
+    assert np.max(np.abs(sample.qdd) / limits["acceleration"]) <= 1.0
+    assert np.max(np.abs(sample.qd) / limits["velocity"]) <= 1.0
+    assert law.duration < 1.2          # slowed where the curvature turns, not all along (1.68 s)
 
 
 def test_the_gate_checks_a_closed_loop_servo_at_its_physics_rate():

@@ -15,19 +15,29 @@ rows with ṡ² continuous, on ``points`` values of s (TOPP-RA's reachability an
 What lies between two points is then checked at :data:`CHECK_FRACTIONS` fractions of every
 segment against the rows themselves; should any row be exceeded there, the whole time law
 is slowed by the factor that brings it back (every row holds at rest, so slowing helps).
+
+The kinematic rows, which the safety gate holds at every instant the plant reads, are checked
+more densely where that still finds more (:func:`kinematic_excess`): a dense waypoint
+spline's curvature turns between 9 points (a CAM export's plan was 7% over its acceleration
+limit between them). A segment over them there has the bounds at its two points drawn in by
+its excess and the law is solved again (:data:`TIGHTENINGS` times at most), so the slowing
+stays where the path needs it.
 """
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
-from topto.core.constraints import ConstraintSet
+from topto.core.constraints import MAX_FRACTIONS, ConstraintSet, KinematicConstraints
 from topto.core.errors import LearningError
 from topto.core.jit import njit
 from topto.core.path import Path
 from topto.core.trajectory import Trajectory
 
-__all__ = ["time_optimal", "POINTS", "CHECK_FRACTIONS", "row_excess"]
+__all__ = ["time_optimal", "POINTS", "CHECK_FRACTIONS", "TIGHTENINGS", "row_excess", "kinematic_excess",
+           "path_fractions"]
 
 #: Points along s of the continuous solve (Δs = 5e-4, the grid checks' step).
 POINTS = 2001
@@ -35,6 +45,13 @@ POINTS = 2001
 CHECK_FRACTIONS = 9
 #: Largest ṡ² considered where no row bounds it [1/s²].
 X_CAP = 1e12
+#: Solves that draw in the bounds of segments found over a kinematic row between their points.
+TIGHTENINGS = 6
+#: Relative rise of a segment's largest |q′| or |q″| under a doubling of its check points below
+#: which the doubling counts as calm [-]; CALM_DOUBLINGS calm ones in a row stop them.
+RAISED = 1e-5
+CALM_DOUBLINGS = 2
+
 
 
 @njit(cache=True)
@@ -121,6 +138,100 @@ def row_excess(constraints: ConstraintSet, trajectory: Trajectory, fractions: in
     return worst
 
 
+class _KinematicRows:
+    """The kinematic rows alone of a constraint set built on :class:`KinematicConstraints`."""
+
+    def __init__(self, constraints: KinematicConstraints):
+        self.constraints = constraints
+
+    def rows(self, s):
+        return KinematicConstraints.rows(self.constraints, s)
+
+
+#: Check points per segment each path needs, by path and number of points (computed once).
+_FRACTIONS: "weakref.WeakKeyDictionary[Path, dict[int, np.ndarray]]" = weakref.WeakKeyDictionary()
+
+
+def path_fractions(path: Path, points: int) -> np.ndarray:
+    """Check points each of the ``points − 1`` segments of a uniform split of ``path`` needs so
+    that q′ and q″ do not turn unseen between them: from :data:`CHECK_FRACTIONS`, doubled on each
+    segment while that still raises any joint's largest |q′| or |q″| on it by more than RAISED
+    of that joint's largest on the path, :data:`CALM_DOUBLINGS` times in a row (a property of
+    the path alone, kept for the next solve when the path can be a weak dictionary key)."""
+    try:
+        known = _FRACTIONS.setdefault(path, {})
+    except TypeError:                   # a plugin's path that cannot be weakly referenced or hashed
+        known = {}
+    if points in known:
+        return known[points]
+    edges = np.linspace(0.0, 1.0, points)
+
+    def peaks(segments, count):
+        lam = np.linspace(0.0, 1.0, count)
+        at = (edges[segments, None] + lam[None, :] * (edges[segments + 1] - edges[segments])[:, None]).ravel()
+        d = path.derivatives(at)
+        both = np.hstack([np.abs(d.dq), np.abs(d.ddq)])
+        return both.reshape(segments.size, count, -1).max(axis=1)
+
+    segments = np.arange(points - 1)
+    need = np.full(segments.size, CHECK_FRACTIONS, np.int64)
+    worst = peaks(segments, CHECK_FRACTIONS)
+    # A rise counts against the largest |q′| (|q″|) of that joint anywhere on the path: near
+    # a zero of q″ any change is large relative to the value, and harmless to the limits.
+    scale = RAISED * np.maximum(worst.max(axis=0), 1e-12)
+    todo, calm, count = segments, np.zeros(segments.size, np.int64), CHECK_FRACTIONS
+    while todo.size and count < MAX_FRACTIONS:
+        count = 2 * count - 1                          # keeps the previous points
+        now = peaks(todo, count)
+        raised = np.any(now > worst[todo] + scale, axis=1)
+        worst[todo] = np.maximum(worst[todo], now)
+        need[todo[raised]] = count
+        calm[todo] = np.where(raised, 0, calm[todo] + 1)
+        todo = todo[calm[todo] < CALM_DOUBLINGS]
+    known[points] = need
+    return need
+
+
+def kinematic_excess(constraints: ConstraintSet, trajectory: Trajectory) -> np.ndarray:
+    """Largest kinematic row ratio of each segment of ``trajectory`` where its path needs more
+    check points than :data:`CHECK_FRACTIONS` (:func:`path_fractions`); zeros elsewhere, which
+    :func:`row_excess` checks, and for a set without kinematic rows."""
+    segments = np.arange(trajectory.s.size - 1)
+    worst = np.zeros(segments.size)
+    if not isinstance(constraints, KinematicConstraints) or not np.allclose(
+            np.diff(trajectory.s), 1.0 / segments.size, rtol=1e-9, atol=0.0):
+        return worst
+    need = path_fractions(trajectory.path, trajectory.s.size)
+    kinematic = _KinematicRows(constraints)
+    for count in np.unique(need[need > CHECK_FRACTIONS]):
+        group = segments[need == count]
+        worst[group] = _segment_excess(kinematic, trajectory, group, int(count))
+    return worst
+
+
+def _segment_excess(constraints, trajectory: Trajectory, segments: np.ndarray, fractions: int) -> np.ndarray:
+    """The largest row ratio of each of ``segments`` at ``fractions`` points of it."""
+    s0, s1 = trajectory.s[segments], trajectory.s[segments + 1]
+    x0, x1 = trajectory.sd[segments] ** 2, trajectory.sd[segments + 1] ** 2
+    sdd = trajectory.segment_sdd[segments]
+    lam = np.linspace(0.0, 1.0, fractions)
+    out = np.zeros(segments.size)
+    step = max(1, (1 << 15) // fractions)
+    for k in range(0, segments.size, step):
+        part = slice(k, k + step)
+        s = (s0[part, None] + lam[None, :] * (s1 - s0)[part, None]).ravel()
+        x = (x0[part, None] + lam[None, :] * (x1 - x0)[part, None]).ravel()
+        u = np.repeat(sdd[part], fractions)
+        rows = constraints.rows(np.clip(s, 0.0, 1.0))
+        value = rows.a * u[:, None] + rows.b * x[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            up = np.where(value > 0, value / rows.upper, 0.0)
+            lo = np.where(value < 0, value / rows.lower, 0.0)
+        ratio = np.nan_to_num(np.maximum(up, lo), nan=np.inf, posinf=np.inf)
+        out[part] = ratio.max(axis=1).reshape(-1, fractions).max(axis=1) if ratio.shape[1] else 0.0
+    return out
+
+
 def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS) -> Trajectory:
     """The time-optimal time law of ``path`` under ``constraints``, from rest to rest.
 
@@ -135,12 +246,21 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS) -
     s = np.linspace(0.0, 1.0, int(points))
     rows = constraints.rows(s)
     x_cap = np.minimum(constraints.mvc(s) ** 2, X_CAP)
-    _, x = _reach(rows.a, rows.b, rows.lower, rows.upper, s, x_cap)
-    if np.any(x[1:-1] <= 0.0):
-        k = int(np.argmax(x[1:-1] <= 0.0)) + 1
-        raise LearningError(f"the constraints leave no motion at s = {s[k]:.4g}")
-    trajectory = Trajectory(path, s, np.sqrt(x))
-    excess = row_excess(constraints, trajectory)
+    shrink = np.ones(s.size)
+    for _ in range(TIGHTENINGS):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lower, upper = rows.lower / shrink[:, None], rows.upper / shrink[:, None]
+        _, x = _reach(rows.a, rows.b, lower, upper, s, x_cap)
+        if np.any(x[1:-1] <= 0.0):
+            k = int(np.argmax(x[1:-1] <= 0.0)) + 1
+            raise LearningError(f"the constraints leave no motion at s = {s[k]:.4g}")
+        trajectory = Trajectory(path, s, np.sqrt(x))
+        between = kinematic_excess(constraints, trajectory)
+        if between.max(initial=0.0) <= 1.0:
+            break
+        over = np.where(between > 1.0, between * (1.0 + 1e-6), 1.0)
+        shrink *= np.maximum(np.r_[over, 1.0], np.r_[1.0, over])
+    excess = max(row_excess(constraints, trajectory), between.max(initial=0.0))
     if not np.isfinite(excess):
         raise LearningError("the constraints leave no motion somewhere on the path (a row allows rest only)")
     if excess > 1.0:
