@@ -57,6 +57,8 @@ def reports_errors(fn):
 #: ``topto plan``'s options that are not part of the configuration: parameter → (default, flags, help, metavar).
 PLAN_COMMAND_OPTIONS = {
     "config_file": (None, ("--config",), "TOML file of these options (the command line wins).", "FILE"),
+    "limits_file": (None, ("--limits",), "Joint limits per joint name: MoveIt's joint_limits.yaml or a TOML "
+                                         "(--vel-limit, --acc-limit, --torque-limit win).", "FILE"),
     "as_json": (False, ("--json",), "Print the summary as JSON on stdout.", None),
     "figures": (True, ("--figures/--no-figures",), "Draw the run's figures (PNG) into its directory.", None),
     "resume": (None, ("--resume",), "Run directory of an earlier plan to continue, with its own configuration "
@@ -97,12 +99,13 @@ def plan(**given):
     from topto.app.plan import plan as run_plan
     from topto.app.plan import resume_config
 
-    config_file, as_json, figures, resume = (given.pop(k) for k in PLAN_COMMAND_OPTIONS)
+    config_file, limits_file, as_json, figures, resume = (given.pop(k) for k in PLAN_COMMAND_OPTIONS)
     if config_file is not None and not config_file.strip():
         raise ConfigError("--config needs a file name")
     given = {k: v for k, v in given.items() if v is not None and v != []}
     if resume is not None:
-        extra = sorted(options.flag(k) for k in given) + (["--config"] if config_file else [])
+        extra = (sorted(options.flag(k) for k in given) + (["--config"] if config_file else [])
+                 + (["--limits"] if limits_file is not None else []))
         if extra:
             raise ConfigError(f"--resume continues a run with its own configuration: drop {', '.join(extra)}")
         config = resume_config(resume)
@@ -112,6 +115,11 @@ def plan(**given):
             value = options.from_cli(name, value)
             # Tables add to the file's; everything else replaces it.
             fields[name] = {**fields.get(name, {}), **value} if OPTIONS[name].kind == "table" else value
+        if limits_file is not None:
+            # Read here, into plain lists: plan.json records the numbers and --resume needs no file.
+            from topto.app.limits_file import resolve_limits_file
+
+            fields.update(resolve_limits_file(limits_file, fields, skip=given))
         config = PlanConfig(**fields)
     log = err if as_json else out       # --json keeps stdout for the JSON alone
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
