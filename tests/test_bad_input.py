@@ -214,6 +214,9 @@ def test_a_plugin_that_fails_to_import_is_listed_and_the_others_load(broken_plug
     assert error.startswith("SyntaxError: ") and "topto_bad_syntax.py" in error
     assert rows["lazy"]["error"] is None and rows["lazy"]["registers"] == {"learner": ["lazy-learner"]}
     assert rows["topto"]["error"] is None and "dp" in rows["topto"]["registers"]["learner"]
+    # The commands a plugin adds are listed with the rest (the replay plugin's was missing).
+    assert rows["replay"]["registers"]["command"] == ["replay-answer"]
+    assert rows["topto"]["registers"]["command"] == ["servo-sim"]
     table = topto("plugins", pythonpath=broken_plugins)
     assert table.returncode == 0 and "bad-syntax" in table.stdout and "SyntaxError" in table.stdout
 

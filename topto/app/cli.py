@@ -399,6 +399,7 @@ def plugins(as_json: bool = typer.Option(False, "--json", help="Print as JSON.")
     from topto.plugins import get_registry
 
     reg = get_registry()
+    reg.add_commands(typer.Typer())     # what each plugin's commands are (on a scratch app)
     rows = [{"name": p.name, "version": p.version, "registers": p.registers, "hooks": p.hooks,
              "error": p.error} for p in reg.plugins.values()]
     if as_json:

@@ -194,14 +194,22 @@ class Registry:
         return self.entry(kind, name).load()
 
     def add_commands(self, cli) -> None:
-        """Let plugins add CLI commands; a plugin that fails is recorded, the others go on."""
+        """Let plugins add CLI commands (a Typer app); a plugin that fails is recorded, the others
+        go on. The commands each adds are listed under its ``registers["command"]``."""
         for impl in self.pm.hook.register_commands.get_hookimpls():
+            info = self.plugins.get(impl.plugin_name)
+            before = len(getattr(cli, "registered_commands", []))
             try:
                 impl.function(cli=cli)
             except (Exception, SystemExit) as exc:
-                info = self.plugins.get(impl.plugin_name)
                 if info is not None:
                     info.error = f"register_commands failed: {_one_line(exc)}"
+                continue
+            added = [c.name or c.callback.__name__.replace("_", "-")
+                     for c in getattr(cli, "registered_commands", [])[before:] if c.name or c.callback]
+            if info is not None and added:
+                known = info.registers.setdefault("command", [])
+                known.extend(name for name in added if name not in known)
 
 
 def registry_markdown(registry: Registry) -> str:
