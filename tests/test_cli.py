@@ -382,3 +382,15 @@ def test_pybullet_line_runs_both_steps_and_json_stdout_stays_clean(tmp_path):
     assert summary["plant"] == "pybullet" and summary["final"]["status"] == "violation-free"
     assert summary["final"]["violations"] == 0 and summary["interactions"][0]["violations"] > 0
     assert (tmp_path / "plant_model.urdf").is_file()
+
+
+def test_a_table_written_to_a_pipe_is_not_cut_at_80_columns(tmp_path):
+    """`topto compare … > log` cut its table to "topto-s…" and "converg…"."""
+    import subprocess
+
+    proc = subprocess.run([sys.executable, "-m", "topto.app.cli", "compare", "--learners", "topto-sarsa-plus,dp",
+                           "--seeds", "1", "--grid", "60x80", "--episodes", "2000", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "topto-sarsa-plus" in proc.stdout and "converged" in proc.stdout and "…" not in proc.stdout
+    assert max(len(line) for line in proc.stdout.splitlines()) > 80

@@ -21,7 +21,8 @@ from topto.core.errors import ConfigError, Interrupted, MeasurementPending, Topt
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   rich_markup_mode=None,
                   help="Time-optimal path tracking learnt from measured torques (TOPTO-SARSA).")
-out = Console(highlight=False, soft_wrap=True, emoji=False)   # ":x:" in a file name stays text
+# ":x:" in a file name stays text; written to a file or a pipe, a table is not cut at 80 columns.
+out = Console(highlight=False, soft_wrap=True, emoji=False, width=None if sys.stdout.isatty() else 1000)
 err = Console(stderr=True, highlight=False, soft_wrap=True, emoji=False)
 
 
