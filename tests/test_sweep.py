@@ -4,6 +4,7 @@ kill; malformed sweep files refused before anything runs."""
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -341,3 +342,14 @@ def test_a_bad_case_timeout_is_one_line_before_anything_runs(sweep_file, tmp_pat
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and message in lines[0], proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_results_name_the_mismatch_a_case_ran_with_when_it_is_not_an_axis(tmp_path):
+    """The mismatch column was empty unless the sweep set it: a case without one runs on `default`."""
+    file = tmp_path / "s.toml"
+    file.write_text('[axes]\nseed = [0]\n[fixed]\nplant = "pinocchio"\nlearner = "dp"\ngrid = "60x40"\n'
+                    'max_interactions = 1\n')
+    run_sweep(load_sweep(str(file)), str(tmp_path / "out"), workers=0)
+    with open(tmp_path / "out" / "results.csv", encoding="utf-8") as fh:
+        (row,) = list(csv.DictReader(fh))
+    assert row["mismatch"] == "default" and row["plant"] == "pinocchio"

@@ -565,10 +565,11 @@ IDENTITY = ("robot", "path", "plant", "learner", "update", "mismatch", "seed")
 
 
 def _write_results(sweep: Sweep, out: str, rows: list) -> None:
-    from topto.app.options import canonical_fields
+    from topto.app.options import DEFAULT_MISMATCH, canonical_fields
     from topto.app.plan import PlanConfig
 
-    defaults = dataclasses.asdict(PlanConfig())
+    # The values a case runs with when it does not set them (no mismatch given: "default").
+    defaults = {**dataclasses.asdict(PlanConfig()), "mismatch": DEFAULT_MISMATCH}
     axes = list(canonical_fields(dict.fromkeys(sweep.axes)))      # a marking axis is the update column
     extra = [k for k in IDENTITY if k not in axes]
     columns = ["case", *axes, *extra, *RESULT_COLUMNS]
