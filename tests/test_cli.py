@@ -394,3 +394,15 @@ def test_a_table_written_to_a_pipe_is_not_cut_at_80_columns(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "topto-sarsa-plus" in proc.stdout and "converged" in proc.stdout and "…" not in proc.stdout
     assert max(len(line) for line in proc.stdout.splitlines()) > 80
+
+
+def test_plan_json_names_the_default_mismatch_it_ran_with(tmp_path):
+    """It recorded null for a run on the `default` profile; resuming such a run directory still works."""
+    out = tmp_path / "run"
+    result = _plan("--plant", "pinocchio", "--learner", "dp", "--grid", "60x40", "--out", str(out))
+    assert result.exit_code == 0, result.output
+    record = json.loads((out / "plan.json").read_text())
+    assert record["config"]["mismatch"] == "default"
+    assert json.loads((out / "summary.json").read_text())["mismatch"]["name"] == "default"
+    again = _plan("--plant", "pinocchio", "--learner", "dp", "--grid", "60x40", "--out", str(out))
+    assert "holds runs of another configuration" not in again.output

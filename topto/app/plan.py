@@ -82,7 +82,7 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     out = prepare_out(config.out)
     held = lock(out)            # two processes never write one run directory
     try:
-        record = plan_record(out, config)
+        record = plan_record(out, config, takes_mismatch=checked.profile is not None)
         refuse_another_run(out, record)
         complete = committed_folders(out)
         if not resume and complete:

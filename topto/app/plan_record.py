@@ -8,7 +8,7 @@ import json
 import os
 
 from topto import __version__
-from topto.app.options import PlanConfig, canonical_fields
+from topto.app.options import DEFAULT_MISMATCH, PlanConfig, canonical_fields
 from topto.core.errors import ConfigError, read_text
 from topto.runs.summary import SUMMARY_SCHEMA, now
 
@@ -20,15 +20,18 @@ PLAN_FILE = "plan.json"
 PLAN_SCHEMA = 2
 
 
-def plan_record(out: str, config: PlanConfig) -> dict:
-    """What ``plan.json`` holds: the configuration, file names made absolute."""
+def plan_record(out: str, config: PlanConfig, takes_mismatch: bool = False) -> dict:
+    """What ``plan.json`` holds: the configuration, file names made absolute, and the mismatch
+    profile a plant that takes one runs on by name (``default`` when none was given)."""
     from topto.plants.mismatch import MismatchProfile
 
     fields = dataclasses.asdict(config)
     for key in ("robot", "path"):
         if os.path.isfile(fields[key]):
             fields[key] = os.path.abspath(fields[key])
-    if isinstance(config.mismatch, MismatchProfile):
+    if config.mismatch is None and takes_mismatch:      # what the plant was given, by name
+        fields["mismatch"] = DEFAULT_MISMATCH
+    elif isinstance(config.mismatch, MismatchProfile):
         fields["mismatch"] = {"profile": config.mismatch.to_dict()}
     elif isinstance(config.mismatch, str) and os.path.isfile(config.mismatch):
         fields["mismatch"] = os.path.abspath(config.mismatch)
@@ -63,6 +66,8 @@ def refuse_another_run(out: str, record: dict) -> None:
         # A key added to PlanConfig since that run was recorded takes its default there.
         defaults = json.loads(json.dumps(dataclasses.asdict(PlanConfig())))
         old = {**{k: defaults[k] for k in new if k not in old and k in defaults}, **old}
+        if old.get("mismatch") is None and new.get("mismatch") == DEFAULT_MISMATCH:
+            old["mismatch"] = DEFAULT_MISMATCH  # recorded before plan.json named the default
     if old == new:
         return
     has_runs = any(os.path.isdir(os.path.join(out, d)) and os.listdir(os.path.join(out, d))
