@@ -17,7 +17,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -258,12 +257,27 @@ def _topto(*args, **kwargs):
                             stderr=subprocess.PIPE, text=True, preexec_fn=_default_signals, **kwargs)
 
 
-def _wait_for(folder: str, proc, timeout: float = 60.0) -> None:
-    end = time.monotonic() + timeout
-    while not os.path.exists(folder):
-        assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < end, f"{folder} never appeared"
-        time.sleep(0.005)
+#: The ``topto`` command, but once run 3 is committed it says so on stdout and waits for a line on
+#: stdin: the test's signal then lands in the loop's next step, however fast or busy the machine.
+_RUN_3_WAITS = """
+import sys
+import topto.app.plan as api
+from topto.app.cli import main
+
+plan = api.plan
+
+def waiting(config, *, on_interaction=None, **kwargs):
+    def committed(record):
+        if on_interaction is not None:
+            on_interaction(record)
+        if record["k"] == 3:
+            print("run 3 committed", flush=True)
+            sys.stdin.readline()
+    return plan(config, on_interaction=committed, **kwargs)
+
+api.plan = waiting
+main()
+"""
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT, signal.SIGTERM])
@@ -272,8 +286,15 @@ def test_the_topto_command_killed_or_interrupted_mid_loop_resumes_to_the_same_re
     args = ["plan", "--path", "cosine", "--plant", "pinocchio", "--mismatch", "friction", "--grid", "100x120",
             "--learner", "topto-sarsa", "--marking", "paper",
             "--verify", "1", "--max-interactions", "60", "--no-figures", "--out", out]
-    proc = _topto(*args)
-    _wait_for(os.path.join(out, "interactions", "003"), proc)
+    proc = subprocess.Popen([sys.executable, "-c", _RUN_3_WAITS, *args], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_signals)
+    for line in proc.stdout:                 # the run's own lines, then the marker
+        if line == "run 3 committed\n":
+            break
+    else:
+        raise AssertionError(f"run 3 was never committed: {proc.communicate()}")
+    proc.stdin.write("\n")
+    proc.stdin.flush()                      # the loop goes on, and is stopped at once
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     if sig != signal.SIGKILL:          # Ctrl-C, or `kill PID`: a clean stop
