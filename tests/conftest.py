@@ -67,3 +67,20 @@ def small_constraints(small_path):
 @pytest.fixture(scope="session")
 def small_problem(small_constraints):
     return build_problem(small_constraints, 60, 40)
+
+
+def one_line_error(result, *fragments, status: int | None = 2) -> str:
+    """A command's answer to bad input: exit ``status`` (None: any non-zero), one line
+    ``topto: error: …`` on stderr holding every fragment, no traceback; returns the line.
+    ``result`` is typer's CliRunner result or a process with ``exit_code``, ``stderr``, ``output``."""
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    if status is None:
+        assert result.exit_code != 0, result.output
+    else:
+        assert result.exit_code == status, (result.exit_code, result.output)
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("topto: error: "), lines[0]
+    assert "Traceback" not in result.output
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+    return lines[0]

@@ -12,6 +12,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 from typer.testing import CliRunner
 
 from topto.app.cli import app
@@ -127,12 +128,7 @@ CASES = [
 
 
 def _one_line_error(result, fragments):
-    """Exit status 2, one line `topto: error: …` holding every fragment, no traceback."""
-    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
-    assert result.exit_code == 2 and len(lines) == 1, (result.exit_code, result.stderr, result.exception)
-    assert lines[0].startswith("topto: error: ") and "Traceback" not in result.output
-    for fragment in fragments:
-        assert fragment in lines[0], lines[0]
+    one_line_error(result, *fragments)
 
 
 @pytest.fixture(scope="module")

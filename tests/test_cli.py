@@ -10,6 +10,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 from typer.testing import CliRunner
 
 from topto.app.cli import app
@@ -90,13 +91,7 @@ def test_joint_path_file(tmp_path, robot):
 
 
 def _one_line_error(result, *fragments):
-    assert result.exit_code != 0
-    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, result.stderr
-    assert lines[0].startswith("topto: error: ")
-    assert "Traceback" not in result.output
-    for frag in fragments:
-        assert frag in lines[0], lines[0]
+    one_line_error(result, *fragments, status=None)
 
 
 def test_unknown_plugin_names(tmp_path):

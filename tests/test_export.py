@@ -13,6 +13,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 from typer.testing import CliRunner
 
 from topto.app.cli import app
@@ -41,17 +42,6 @@ def line_run(tmp_path_factory):
 
 def _export(*args):
     return runner.invoke(app, ["export", *map(str, args)])
-
-
-def _one_line_error(result, *fragments):
-    assert result.exit_code == 2, (result.exit_code, result.output)
-    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, result.stderr
-    assert lines[0].startswith("topto: error: "), lines[0]
-    assert "Traceback" not in result.output
-    for fragment in fragments:
-        assert fragment in lines[0], lines[0]
-    return lines[0]
 
 
 def _limits(result):
@@ -235,10 +225,10 @@ def test_a_run_on_a_copied_urdf_and_waypoint_file_exports_from_the_run_directory
     assert _export(out, "--format", "ros2-json", "--rate", 400, "-o", target).exit_code == 0
     _check_message(json.loads(target.read_text()), result, result.final.trajectory, 400)
     waypoints.write_text("\n".join(",".join(f"{0.31 * k * s:.3f}" for k in range(1, 7)) for s in (0, 0.5, 1)))
-    _one_line_error(_export(out, "--format", "csv", "-o", tmp_path / "x.csv"), "differs from",
+    one_line_error(_export(out, "--format", "csv", "-o", tmp_path / "x.csv"), "differs from",
                     "a waypoint file edited?")
     os.unlink(waypoints)
-    _one_line_error(_export(out, "--format", "csv", "-o", tmp_path / "x.csv"), f"waypoint file {waypoints} is gone")
+    one_line_error(_export(out, "--format", "csv", "-o", tmp_path / "x.csv"), f"waypoint file {waypoints} is gone")
     assert not (tmp_path / "x.csv").exists()
 
 
@@ -268,7 +258,7 @@ def test_a_sample_over_a_limit_is_refused_and_nothing_is_written(line_run, tmp_p
     folder = tmp_path / "exports"
     folder.mkdir()
     for fmt in FORMATS:
-        line = _one_line_error(_export(out, "--format", fmt, "-o", folder / "t"), f"not exported: joint {joint} "
+        line = one_line_error(_export(out, "--format", fmt, "-o", folder / "t"), f"not exported: joint {joint} "
                                "velocity", " at t = ", "× its limit", f"run {line_run.final.k} at 1000 Hz")
         assert float(line.split(" is ")[1].split("×")[0]) == pytest.approx(1.5, rel=1e-5)
     assert os.listdir(folder) == []              # no file, no temporary left behind
@@ -296,7 +286,7 @@ def test_a_run_directory_with_no_final_trajectory_yet(line_run, tmp_path):
 
     out = _edited_copy(line_run, tmp_path, interrupted)
     count = len(line_run.interactions)
-    _one_line_error(_export(out, "--format", "csv", "-o", tmp_path / "t.csv"),
+    one_line_error(_export(out, "--format", "csv", "-o", tmp_path / "t.csv"),
                     "has no final trajectory yet (final status: interrupted)",
                     f"--run K (its runs are 0–{count - 1})")
     assert _export(out, "--format", "csv", "--run", count - 1, "-o", tmp_path / "t.csv").exit_code == 0
@@ -336,7 +326,7 @@ def test_bad_input_is_one_line_with_exit_status_2(line_run, tmp_path, case, frag
         target = tmp_path / "file.txt" / "t.csv"
     extra = [*(["--rate", args["rate"]] if args["rate"] else []), *(["--run", args["run"]] if args["run"] else [])]
     before = sorted(os.listdir(tmp_path))
-    _one_line_error(_export(run_dir, "--format", args["format"], *extra, "-o", target), fragment)
+    one_line_error(_export(run_dir, "--format", args["format"], *extra, "-o", target), fragment)
     assert sorted(os.listdir(tmp_path)) == before
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from conftest import one_line_error
 from typer.testing import CliRunner
 
 from topto.app.cli import app
@@ -50,16 +51,6 @@ def _limits(out):
     summary = json.loads((out / "summary.json").read_text())["limits"]
     config = json.loads((out / "plan.json").read_text())["config"]
     return summary, {k: config[k] for k in ("velocity", "acceleration", "torque")}
-
-
-def _one_line_error(result, *fragments):
-    assert result.exit_code == 2, result.output
-    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, result.stderr
-    assert lines[0].startswith("topto: error: ")
-    assert "Traceback" not in result.output
-    for frag in fragments:
-        assert frag in lines[0], lines[0]
 
 
 def test_moveit_joint_limits_yaml(tmp_path):
@@ -184,12 +175,12 @@ def test_bad_limits_files_are_one_line(tmp_path, name, text, fragments):
     file = tmp_path / name
     file.write_text(text)
     result = _plan("--limits", str(file), "--out", str(tmp_path / "run"))
-    _one_line_error(result, *fragments)
+    one_line_error(result, *fragments)
     assert not (tmp_path / "run").exists()
 
 
 def test_limits_file_missing_empty_or_with_resume(tmp_path):
-    _one_line_error(_plan("--limits", str(tmp_path / "none.yaml")), "limits file not found")
-    _one_line_error(_plan("--limits", " "), "--limits needs a file name")
-    _one_line_error(runner.invoke(app, ["plan", "--resume", str(tmp_path), "--limits", "x.yaml"]),
+    one_line_error(_plan("--limits", str(tmp_path / "none.yaml")), "limits file not found")
+    one_line_error(_plan("--limits", " "), "--limits needs a file name")
+    one_line_error(runner.invoke(app, ["plan", "--resume", str(tmp_path), "--limits", "x.yaml"]),
                     "--resume continues a run with its own configuration: drop --limits")
