@@ -34,7 +34,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from topto.core.checks import check_number
-from topto.core.errors import ConfigError, ToptoError, first_line, read_text
+from topto.core.errors import ConfigError, ToptoError, first_line, one_line, read_text
 from topto.core.files import atomic_write_bytes, csv_text
 from topto.core.problem import available_memory
 from topto.core.safety import MAX_SAMPLES, SafetyError, check_sample_count
@@ -187,13 +187,10 @@ def read_summary(run_dir: str) -> dict:
     if not isinstance(summary, dict):
         raise ConfigError(f"{file} is damaged: not a JSON object")
     if summary.get("schema") != _SUMMARY_SCHEMA:
-        raise ConfigError(f"{file} was written by topto {_short(summary.get('topto_version'))} (summary schema "
-                          f"{_short(summary.get('schema'))}); this topto exports schema {_SUMMARY_SCHEMA}")
+        raise ConfigError(f"{file} was written by topto {one_line(summary.get('topto_version'), 40)} "
+                          f"(summary schema {one_line(summary.get('schema'), 40)}); "
+                          f"this topto exports schema {_SUMMARY_SCHEMA}")
     return summary
-
-
-def _short(value, limit: int = 40) -> str:
-    return " ".join(str(value).split())[:limit]
 
 
 def _field(summary: dict, key: str, kind, file: str):
@@ -230,8 +227,8 @@ def select_run(run_dir: str, summary: dict, run: int | None) -> tuple[int, bool,
     if run is None:
         if final_k is None:
             status = final.get("status") if isinstance(final, dict) else None
-            raise ConfigError(f"{run_dir} has no final trajectory yet (final status: {_short(status or 'none')}); "
-                              f"export one of its runs with --run K ({span})")
+            raise ConfigError(f"{run_dir} has no final trajectory yet (final status: "
+                              f"{one_line(status or 'none', 40)}); export one of its runs with --run K ({span})")
         k = final_k
     else:
         k = check_number(run, "--run", 0, integer=True)
@@ -368,7 +365,7 @@ def load_run_trajectory(run_dir: str, run: int | None = None, registry=None) -> 
     names = summary.get("joint_names")
     if names != list(robot.joint_names):
         raise ConfigError(f"{run_dir}/robot.urdf has joints {list(robot.joint_names)}, summary.json "
-                          f"{_short(names, 200)}: the run directory was edited")
+                          f"{one_line(names, 200)}: the run directory was edited")
     path = rebuild_path(run_dir, summary, robot, reg)
     period = check_number(summary.get("control_period"), "control_period", 0, lo_open=True, unit="s",
                           where=f"{where}: ")

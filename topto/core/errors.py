@@ -10,6 +10,7 @@ from __future__ import annotations
 import difflib
 
 __all__ = [
+    "one_line",
     "ToptoError",
     "UnknownNameError",
     "ConfigError",
@@ -117,6 +118,12 @@ class MeasurementPending(PlantError):
 
 class BackendMissingError(ToptoError, ImportError):
     """A plugin whose simulator or bus library is not installed."""
+
+
+def one_line(value, limit: int = 200) -> str:
+    """``value`` as text on one line (whitespace runs collapsed), at most ``limit`` characters:
+    what a message may quote of a file's content without flooding or breaking the line."""
+    return " ".join(str(value).split())[:limit]
 
 
 def first_line(exc: BaseException) -> str:

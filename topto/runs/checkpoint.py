@@ -41,7 +41,7 @@ import zipfile
 import numpy as np
 
 from topto import __version__
-from topto.core.errors import ConfigError
+from topto.core.errors import ConfigError, one_line
 from topto.core.files import atomic_write_bytes, fsync_dir
 
 __all__ = ["CHECKPOINT_SCHEMA", "read_checkpoint", "STEP1_FILE", "LEARNED_FILE", "STATE_FILE", "LEGACY_FILES", "fingerprint",
@@ -147,7 +147,7 @@ def load_learned(file: str, fingerprint: str, learner, state_file: str | None = 
     # A result records the learner that made it (its own name, whatever the registry calls it):
     # one of another learner copied in (same problem, same fingerprint) is not this run's.
     if result.learner != learner.name:
-        raise ConfigError(f"{file} was learnt by '{_one_line(str(result.learner), 40)}', not by this run's "
+        raise ConfigError(f"{file} was learnt by '{one_line(str(result.learner), 40)}', not by this run's "
                           f"learner '{learner.name}': the run directory was edited")
     if state_file is not None:
         meta, arrays = _load(state_file, fingerprint, "state")
@@ -191,27 +191,23 @@ def _decode(entry, arrays: dict, learner, file: str):
         return None
     if kind == "unencodable":
         raise ConfigError(f"{file}: the state of learner '{learner.name}' could not be saved as plain arrays "
-                          f"({_one_line(entry.get('why'))}), so this run cannot be resumed; start a new run "
+                          f"({one_line(entry.get('why'))}), so this run cannot be resumed; start a new run "
                           f"with another --out")
     if kind != "encoded" or not isinstance(entry.get("scalars"), dict):
         raise ConfigError(f"{file} is not a topto checkpoint (no learner state entry)")
     if entry.get("learner") != learner.name:
-        raise ConfigError(f"{file} holds a state of learner '{_one_line(entry.get('learner'))}', "
+        raise ConfigError(f"{file} holds a state of learner '{one_line(entry.get('learner'))}', "
                           f"not of '{learner.name}'; start a new run with another --out")
     values = {k[len(_STATE):]: v for k, v in arrays.items() if k.startswith(_STATE)}
     for name, value in entry["scalars"].items():
         if name in values:
-            raise ConfigError(f"{file} is not a topto checkpoint (state value '{_one_line(name)}' given twice)")
+            raise ConfigError(f"{file} is not a topto checkpoint (state value '{one_line(name)}' given twice)")
         values[name] = value
     try:
         return learner.decode_state(values)
     except (TypeError, ValueError, KeyError, IndexError) as exc:
-        raise ConfigError(f"{file}: not a state of learner '{learner.name}' ({_one_line(exc)}); "
+        raise ConfigError(f"{file}: not a state of learner '{learner.name}' ({one_line(exc)}); "
                           f"the run directory was edited") from None
-
-
-def _one_line(text, limit: int = 200) -> str:
-    return " ".join(str(text).split())[:limit]
 
 
 def _dump(file: str, meta: dict, arrays: dict, fingerprint: str) -> None:
@@ -252,10 +248,10 @@ def _load(file: str, fingerprint: str | None, kind: str) -> tuple[dict, dict]:
     except FileNotFoundError:
         raise ConfigError(f"{file} is missing: the run directory is incomplete") from None
     except Exception as exc:   # noqa: BLE001 — any failure to read means a bad file (nothing runs)
-        raise ConfigError(f"{file} is not a topto checkpoint ({type(exc).__name__}: {_one_line(exc, 120)})") from None
+        raise ConfigError(f"{file} is not a topto checkpoint ({type(exc).__name__}: {one_line(exc, 120)})") from None
     if schema != CHECKPOINT_SCHEMA or (fingerprint is not None and version != __version__):
-        raise ConfigError(f"{file} was written by topto {_one_line(version, 40)} (checkpoint schema "
-                          f"{_one_line(schema, 20)}); this is topto {__version__} (schema {CHECKPOINT_SCHEMA}): "
+        raise ConfigError(f"{file} was written by topto {one_line(version, 40)} (checkpoint schema "
+                          f"{one_line(schema, 20)}); this is topto {__version__} (schema {CHECKPOINT_SCHEMA}): "
                           f"resume it with that version, or start a new run with another --out")
     if fingerprint is not None and meta.get("fingerprint") != fingerprint:
         raise ConfigError(f"{file} belongs to another problem: the robot, path, limits or grid changed "
@@ -274,7 +270,7 @@ def _written_by(out: str) -> str:
         except (OSError, ValueError, AttributeError, RecursionError):
             continue
         if isinstance(version, str) and version:
-            return f"topto {_one_line(version, 40)}"
+            return f"topto {one_line(version, 40)}"
     return "an older topto"
 
 
@@ -332,7 +328,7 @@ def _unsafe_npz(file: str) -> str | None:
                 if dtype.hasobject:
                     return f"member {name} is an array of Python objects (which could run code)"
     except Exception as exc:   # noqa: BLE001 — any failure to read means a bad file (nothing runs)
-        return f"{type(exc).__name__}: {_one_line(exc, 120)}"
+        return f"{type(exc).__name__}: {one_line(exc, 120)}"
     return None
 
 
