@@ -175,7 +175,7 @@ def _expand_paths(file: str, base: str, items: list) -> list:
 
 def _check_case(file: str, base: str, k: int, case: dict, registry) -> dict:
     """One case's values resolved and checked, as PlanConfig keyword arguments."""
-    from topto.app.config import check_plan_fields
+    from topto.app.config import FILE_KEYS, check_plan_fields, names_a_file
     from topto.app.plan import PlanConfig, preflight
     from topto.core.problem import parse_grid
     from topto.plants.mismatch import load_profile
@@ -191,9 +191,9 @@ def _check_case(file: str, base: str, k: int, case: dict, registry) -> dict:
             raise _entry(file, f"{where} grid", str(exc)) from None
     if isinstance(case.get("grid"), list):
         case["grid"] = tuple(case["grid"])
-    for key in ("path", "robot", "mismatch"):
+    for key in FILE_KEYS:
         value = case.get(key)
-        if isinstance(value, str) and (os.sep in value or value.lower().endswith((".csv", ".json", ".urdf", ".toml"))):
+        if names_a_file(value):
             resolved = value if os.path.isabs(value) else os.path.join(base, value)
             if not os.path.isfile(resolved):
                 raise _entry(file, f"{where} {key}", f"no such file: {value}")
