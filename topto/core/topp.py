@@ -118,24 +118,8 @@ def _reach(a, b, lower, upper, s, x_cap):
 def row_excess(constraints: ConstraintSet, trajectory: Trajectory, fractions: int = CHECK_FRACTIONS) -> float:
     """Largest ``value / bound`` of any row on the far side of 0 (≤ 1: every row holds), checked at
     ``fractions`` points of every segment of ``trajectory``'s constant-s̈ time law."""
-    s0, s1 = trajectory.s[:-1], trajectory.s[1:]
-    x0, x1 = trajectory.sd[:-1] ** 2, trajectory.sd[1:] ** 2
-    sdd = trajectory.segment_sdd
-    lam = np.linspace(0.0, 1.0, fractions)
-    s = (s0[:, None] + lam[None, :] * (s1 - s0)[:, None]).ravel()
-    x = (x0[:, None] + lam[None, :] * (x1 - x0)[:, None]).ravel()
-    u = np.repeat(sdd, fractions)
-    worst = 0.0
-    step = 1 << 15
-    for k in range(0, s.size, step):
-        rows = constraints.rows(np.clip(s[k:k + step], 0.0, 1.0))
-        value = rows.a * u[k:k + step, None] + rows.b * x[k:k + step, None]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            up = np.where(value > 0, value / rows.upper, 0.0)
-            lo = np.where(value < 0, value / rows.lower, 0.0)
-        ratio = np.nan_to_num(np.maximum(up, lo), nan=np.inf, posinf=np.inf)
-        worst = max(worst, float(ratio.max()) if ratio.size else 0.0)
-    return worst
+    worst = _segment_excess(constraints, trajectory, np.arange(trajectory.s.size - 1), fractions)
+    return float(worst.max()) if worst.size else 0.0
 
 
 class _KinematicRows:
