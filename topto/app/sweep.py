@@ -235,9 +235,7 @@ def run_case(case: dict, out: str) -> dict:
         raise                      # Ctrl-C or kill stops the sweep, not just this case
     except ToptoError as exc:
         row["error"] = first_line(exc)
-        summary = _read_json(os.path.join(out, "summary.json"))
-        if summary:
-            row.update({k: v for k, v in _figures(summary).items() if k != "status"})
+        row.update(_figures_so_far(out))
     except Exception as exc:  # noqa: BLE001 — a case's bug must not stop the sweep
         row["error"] = f"{type(exc).__name__}: {first_line(exc)}"
     row["wall_s"] = time.perf_counter() - t0
@@ -248,19 +246,24 @@ def run_case(case: dict, out: str) -> dict:
 def _lost_case(out: str, error: str, wall_s: float | None = None) -> dict:
     """The row of a case whose worker was killed (timeout) or died: failed, with the figures of
     its complete runs, written to its ``case.json`` as run_case writes a failed case's."""
-    row: dict = {"status": "failed", "error": error}
-    summary = _read_json(os.path.join(out, "summary.json"))
-    if isinstance(summary, dict):
-        try:
-            row.update({k: v for k, v in _figures(summary).items() if k != "status"})
-        except (AttributeError, TypeError):    # a summary cut short: the error alone
-            pass
+    row: dict = {"status": "failed", "error": error, **_figures_so_far(out)}
     row["wall_s"] = wall_s
     try:
         write_json(os.path.join(out, CASE_FILE), row)
     except OSError:                   # the row still reaches results.csv
         pass
     return row
+
+
+def _figures_so_far(out: str) -> dict:
+    """The figures of a failed case's complete runs, from its ``summary.json`` (none if unreadable)."""
+    summary = _read_json(os.path.join(out, "summary.json"))
+    if not isinstance(summary, dict):
+        return {}
+    try:
+        return {k: v for k, v in _figures(summary).items() if k != "status"}
+    except (AttributeError, TypeError):    # a summary of another shape: the error alone
+        return {}
 
 
 def _finished_row(out: str) -> dict | None:
