@@ -36,7 +36,7 @@ from topto.core.jit import njit
 from topto.core.path import Path
 from topto.core.trajectory import Trajectory
 
-__all__ = ["time_optimal", "POINTS", "CHECK_FRACTIONS", "TIGHTENINGS", "row_excess", "kinematic_excess",
+__all__ = ["time_optimal", "smoothed", "POINTS", "CHECK_FRACTIONS", "TIGHTENINGS", "row_excess", "kinematic_excess",
            "path_fractions"]
 
 #: Points along s of the continuous solve (Δs = 5e-4, the grid checks' step).
@@ -51,6 +51,10 @@ TIGHTENINGS = 6
 #: which the doubling counts as calm [-]; CALM_DOUBLINGS calm ones in a row stop them.
 RAISED = 1e-5
 CALM_DOUBLINGS = 2
+#: Time between the columns a smoothed law adds where it is slow [s].
+COLUMN_PERIOD = 2.5e-4
+#: Segments each side of one a smoothed law goes over whose bounds are drawn in with it.
+SMOOTH_REACH = 10
 
 
 
@@ -179,13 +183,19 @@ def path_fractions(path: Path, points: int) -> np.ndarray:
 def kinematic_excess(constraints: ConstraintSet, trajectory: Trajectory) -> np.ndarray:
     """Largest kinematic row ratio of each segment of ``trajectory`` where its path needs more
     check points than :data:`CHECK_FRACTIONS` (:func:`path_fractions`); zeros elsewhere, which
-    :func:`row_excess` checks, and for a set without kinematic rows."""
+    :func:`row_excess` checks, and for a set without kinematic rows. A trajectory on columns that
+    are not uniform in s (a smoothed law) has each segment checked with the points of the
+    uniform :data:`POINTS` segment its middle lies in (its segments are no longer than those)."""
     segments = np.arange(trajectory.s.size - 1)
     worst = np.zeros(segments.size)
-    if not isinstance(constraints, KinematicConstraints) or not np.allclose(
-            np.diff(trajectory.s), 1.0 / segments.size, rtol=1e-9, atol=0.0):
+    if not isinstance(constraints, KinematicConstraints):
         return worst
-    need = path_fractions(trajectory.path, trajectory.s.size)
+    if np.allclose(np.diff(trajectory.s), 1.0 / segments.size, rtol=1e-9, atol=0.0):
+        need = path_fractions(trajectory.path, trajectory.s.size)
+    else:
+        middle = 0.5 * (trajectory.s[1:] + trajectory.s[:-1])
+        need = path_fractions(trajectory.path, POINTS)[np.clip((middle * (POINTS - 1)).astype(np.int64), 0,
+                                                               POINTS - 2)]
     kinematic = _KinematicRows(constraints)
     for count in np.unique(need[need > CHECK_FRACTIONS]):
         group = segments[need == count]
@@ -216,13 +226,17 @@ def _segment_excess(constraints, trajectory: Trajectory, segments: np.ndarray, f
     return out
 
 
-def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS) -> Trajectory:
+def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, smooth: float = 0.0,
+                 tightenings: int = TIGHTENINGS) -> Trajectory:
     """The time-optimal time law of ``path`` under ``constraints``, from rest to rest.
 
     Args:
         constraints: Rows linear in (s̈, ṡ²) at any s.
         path: The path the rows are about (the trajectory's geometry).
         points: Values of s, uniform on [0, 1].
+        smooth: Average the law's path position over this window in time [s] (:func:`smoothed`),
+            the bounds drawn in where the average goes over a row and the law solved again.
+        tightenings: Most solves (what a row still exceeds after them slows the whole law).
 
     Raises:
         LearningError: the rows leave no motion somewhere on the path.
@@ -231,7 +245,7 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS) -
     rows = constraints.rows(s)
     x_cap = np.minimum(constraints.mvc(s) ** 2, X_CAP)
     shrink = np.ones(s.size)
-    for _ in range(TIGHTENINGS):
+    for _ in range(max(int(tightenings), 1)):
         with np.errstate(divide="ignore", invalid="ignore"):
             lower, upper = rows.lower / shrink[:, None], rows.upper / shrink[:, None]
         _, x = _reach(rows.a, rows.b, lower, upper, s, x_cap)
@@ -239,16 +253,85 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS) -
             k = int(np.argmax(x[1:-1] <= 0.0)) + 1
             raise LearningError(f"the constraints leave no motion at s = {s[k]:.4g}")
         trajectory = Trajectory(path, s, np.sqrt(x))
-        between = kinematic_excess(constraints, trajectory)
+        if smooth > 0.0:
+            trajectory = smoothed(trajectory, smooth)
+            between = _excess_by_point(constraints, trajectory, s)
+        else:
+            between = kinematic_excess(constraints, trajectory)
         if between.max(initial=0.0) <= 1.0:
             break
         over = np.where(between > 1.0, between * (1.0 + 1e-6), 1.0)
         shrink *= np.maximum(np.r_[over, 1.0], np.r_[1.0, over])
-    excess = max(row_excess(constraints, trajectory), between.max(initial=0.0))
+    excess = max(row_excess(constraints, trajectory), kinematic_excess(constraints, trajectory).max(initial=0.0))
     if not np.isfinite(excess):
         raise LearningError("the constraints leave no motion somewhere on the path (a row allows rest only)")
     if excess > 1.0:
         # Slowing by k scales s̈ and ṡ² by k²: every row value moves towards 0, which each row allows.
         scale = (1.0 - 1e-9) / excess
-        trajectory = Trajectory(path, s, np.sqrt(x * scale))
+        trajectory = Trajectory(path, trajectory.s, trajectory.sd * np.sqrt(scale))
     return trajectory
+
+
+def _excess_by_point(constraints: ConstraintSet, trajectory: Trajectory, s: np.ndarray) -> np.ndarray:
+    """Largest row ratio of a smoothed ``trajectory`` over each segment of the uniform points ``s``,
+    widened by :data:`SMOOTH_REACH` segments each side (the average mixes the law's neighbours)."""
+    # Both ends and the middle of each segment: where to draw in, not the final check (which
+    # time_optimal makes at CHECK_FRACTIONS).
+    own = np.maximum(_segment_excess(constraints, trajectory, np.arange(trajectory.s.size - 1), 3),
+                     kinematic_excess(constraints, trajectory))
+    middle = 0.5 * (trajectory.s[1:] + trajectory.s[:-1])
+    index = np.clip((middle * (s.size - 1)).astype(np.int64), 0, s.size - 2)
+    worst = np.zeros(s.size - 1)
+    np.maximum.at(worst, index, own)
+    widened = worst.copy()
+    for k in range(1, SMOOTH_REACH + 1):
+        widened[k:] = np.maximum(widened[k:], worst[:-k])
+        widened[:-k] = np.maximum(widened[:-k], worst[k:])
+    return widened
+
+
+def smoothed(trajectory: Trajectory, window: float) -> Trajectory:
+    """``trajectory`` with its path position averaged over ``window`` seconds in time.
+
+    A time-optimal law switches s̈ between its bounds at once; each switch is a step in the torque
+    the servo must follow, and the servo answers with a transient that no torque limit on the
+    reference holds (measured on a 3 kg payload: up to 1.3 × a wrist's limit). The moving
+    average turns each step of s̈ into a ramp of ``window`` seconds (|s⃛| ≤ Δs̈ / window) and
+    costs about ``window`` in T. The average of states within the rows need not be within them:
+    :func:`time_optimal` with ``smooth`` checks it and solves again where it is not. The result
+    has the columns of ``trajectory`` and one every :data:`COLUMN_PERIOD` of its own time.
+
+    Args:
+        trajectory: A time law from rest to rest.
+        window: Averaging window [s]; 0 returns ``trajectory``.
+    """
+    if window <= 0.0:
+        return trajectory
+    dt = min(window / 20.0, trajectory.duration / 2000.0, COLUMN_PERIOD)
+    n = max(int(round(window / dt)), 2)
+    t = np.arange(int(np.ceil(trajectory.duration / dt)) + n + 2) * dt
+    s = trajectory.at(t).s
+    # s(t) is 0 before the start: the mean over [t − window, t] of s, and its exact derivative.
+    total = np.concatenate([[0.0], np.cumsum(s)])
+    index = np.arange(t.size)
+    first = np.maximum(index - n + 1, 0)
+    mean = (total[index + 1] - total[first]) / n
+    before = np.where(index - n >= 0, s[np.maximum(index - n, 0)], 0.0)
+    rate = (s - before) / (n * dt)
+    end = int(np.argmax(mean >= 1.0 - 1e-12)) if np.any(mean >= 1.0 - 1e-12) else mean.size - 1
+    mean, rate = np.maximum.accumulate(mean[:end + 1]), rate[:end + 1]
+    # Columns where the law is slow too (its start and end): the uniform ones and, inside those
+    # that last over 2 COLUMN_PERIOD, one every COLUMN_PERIOD of the averaged law, so each ramp
+    # of s̈ is held by many constant-s̈ segments.
+    every = max(int(round(COLUMN_PERIOD / dt)), 1)
+    extra = np.clip(mean[::every], 0.0, 1.0)
+    between = np.clip(np.searchsorted(trajectory.s, extra, side="right") - 1, 0, trajectory.s.size - 2)
+    slow = np.interp(trajectory.s, mean, np.maximum(rate, 0.0))
+    seconds = 2.0 * np.diff(trajectory.s) / np.maximum(slow[1:] + slow[:-1], 1e-12)
+    columns = np.union1d(trajectory.s, extra[seconds[between] > 2.0 * COLUMN_PERIOD])
+    columns = columns[np.r_[True, np.diff(columns) > 1e-12]]
+    columns[-1] = 1.0
+    sd = np.interp(columns, mean, np.maximum(rate, 0.0))
+    sd[0] = sd[-1] = 0.0
+    sd[1:-1] = np.maximum(sd[1:-1], 1e-9)
+    return Trajectory(trajectory.path, columns, sd)

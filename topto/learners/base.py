@@ -83,7 +83,9 @@ class LearnResult:
         if problem.constraints is None:
             return self
         t0 = time.perf_counter()
-        law = time_optimal(problem.constraints, path)
+        # A constraint set may plan its own time law on its rows (an update's smoothed plan).
+        own = getattr(problem.constraints, "time_law", None)
+        law = own(path) if callable(own) else time_optimal(problem.constraints, path)
         return dataclasses.replace(self, refined_s=law.s, refined_sd=law.sd, T=law.duration,
                                    learn_s=self.learn_s + time.perf_counter() - t0)
 
