@@ -6,9 +6,9 @@ Along a fixed path every joint's torque of a rigid arm with friction is
 
 with ``q̇_j = q′_j(s) ṡ``: ``a`` the inertia the path sees (rotor included), ``b`` the
 centripetal and Coriolis terms, ``v`` viscous and ``f`` Coulomb friction, ``c`` gravity and a
-sensor's bias. ``a, b, c`` are smooth unknown functions of s, written on :data:`KNOTS`
-hat functions; every control sample of every run is one linear equation in their
-coefficients. :class:`TorqueMap` fits them by Bayesian least squares (a Gaussian prior on
+sensor's bias. ``a, b, c`` are smooth unknown functions of s, written on hat functions;
+every control sample of every run is one linear equation in their coefficients.
+:class:`~topto.updates.torque_fit.TorqueMap` fits them by Bayesian least squares (a Gaussian prior on
 each term's size and on its roughness along s), so the fit also says how uncertain it is
 where the runs have not been. ``prior="nominal"`` fits the difference from the nominal
 model's ``a, b, g`` instead (the model is the prior mean); ``prior="none"`` uses no
@@ -16,9 +16,17 @@ dynamic model at all.
 
 The fit becomes torque rows linear in (s̈, ṡ²) (:class:`TorqueMapConstraints`), kept
 inside each limit by a margin: ``confidence`` × the fit's standard deviation at the
-planned states, plus the largest *residual* any run measured near each s on that
-side of the fit — the servo's transients, which a torque map cannot hold but which repeat
-where the path is run alike. Viscous friction is bounded as in
+planned states, plus the servo's *transients*: a torque map holds the torque the reference
+takes, but the drive follows the reference with a tracking error, and what it measures is
+that torque less the arm's inertia × the error's acceleration (up to 1.3 × a wrist's limit
+on a 3 kg payload). Where the runs tell the closed loop
+(:class:`~topto.updates.closed_loop.ClosedLoop`: the drive's feedforward and gains, the
+arm's coupled inertia, all fitted from the measured torques and positions), the transient
+is predicted for the plan itself and kept as margin, with the largest error that
+prediction made on any earlier run near each s; elsewhere the margin is the largest
+residual any run measured near each s. Every plan is also averaged over ``smooth`` seconds
+in time (:func:`~topto.core.topp.smoothed`, checked against the rows), so that s̈ ramps instead of stepping and the
+servo's transients stay small. Viscous friction is bounded as in
 :class:`~topto.baselines.model.TorqueConstraints` (tangent at the planned ṡ, chord to the
 kinematic maximum). A speed-independent torque that alone exceeds a limit is reported at
 once (joint and s): no time law can follow that path.
@@ -26,7 +34,6 @@ once (joint and s): no time law can follow that path.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -34,160 +41,42 @@ import numpy as np
 from topto.core.checks import check_number
 from topto.core.constraints import LIMIT_MARGIN, KinematicConstraints, LinearRows
 from topto.core.errors import ConfigError, InfeasiblePath, LearningError
-from topto.core.path import Path
 from topto.core.problem import PhaseProblem
 from topto.core.topp import time_optimal
 from topto.core.trajectory import Trajectory
 from topto.robots.robot import path_torque_terms
 from topto.updates.base import Change, Run, Update, UpdateContext
+from topto.updates.closed_loop import ClosedLoop
+from topto.updates.torque_fit import COULOMB_SPEED, KNOTS, Samples, TorqueMap, hat_basis
 
 __all__ = ["TorqueMap", "TorqueMapConstraints", "TorqueMapUpdate", "PRIORS", "KNOTS", "hat_basis"]
 
 #: What the fit starts from: nothing (model-free) or the nominal URDF model.
 PRIORS = ("none", "nominal")
-#: Hat functions along s for each of a, b, c. Few, so that each term is averaged over ~1/11 of
-#: the path: the servo's transients (10–30 ms, up to ~50% of a wrist limit at the start) then
-#: stay in the residuals instead of being mistaken for a term (40 knots: hold torques 45–65% off).
-KNOTS = 12
-#: Joint speed over which Coulomb friction reaches its full value in the fit [rad/s].
-COULOMB_SPEED = 0.05
-#: Consecutive samples counted as one independent equation (the servo's transients are
-#: correlated over ~10 ms at 1 ms): keeps the fit's uncertainty honest.
-CORRELATED_SAMPLES = 10
-#: Roughness prior: the second difference of a term between knots, × the term's size.
-ROUGHNESS = 0.1
 #: Half-width in s of the neighbourhood whose residuals set each point's margin [-].
 RESIDUAL_WINDOW = 0.02
+#: Half-width in s of the neighbourhood whose predicted transient sets each point's margin [-]:
+#: the prediction is for the plan itself, so only the samples between the margin points.
+TRANSIENT_WINDOW = 1e-3
+#: Half-width in s of the neighbourhood whose misses of the closed loop's prediction on the runs
+#: set each point's margin [-] (what the loop misses is local: a Coulomb step at the start, 26% of
+#: an elbow's limit for 4 ms, held over 0.02 in s cost 2% in T).
+MISS_WINDOW = 0.005
 #: Fraction of each torque limit the rows always leave for motion [-].
 ROOM = 0.05
 #: Most solves spent placing the margins at the plan's own states.
 MARGIN_ITERATIONS = 8
 #: Points along s at which margins and reference states are held.
 MARGIN_POINTS = 2001
-
-
-def hat_basis(s: np.ndarray, knots: int) -> np.ndarray:
-    """Hat functions on ``knots`` uniform knots over [0, 1] at ``s``, shape ``(K, knots)``."""
-    s = np.clip(np.asarray(s, dtype=float), 0.0, 1.0)
-    u = np.minimum(s * (knots - 1), knots - 1 - 1e-12)
-    i = np.floor(u).astype(np.int64)
-    w = u - i
-    basis = np.zeros((s.size, knots))
-    rows = np.arange(s.size)
-    basis[rows, i] = 1.0 - w
-    basis[rows, i + 1] = w
-    return basis
-
-
-@dataclass(frozen=True, eq=False)
-class Samples:
-    """Every sample of the runs, on the reference: ``s, sd, sdd`` (K,), ``tau`` (K, dof), ``run`` (K,)."""
-
-    s: np.ndarray
-    sd: np.ndarray
-    sdd: np.ndarray
-    tau: np.ndarray
-    run: np.ndarray
-
-    @classmethod
-    def of(cls, runs: Sequence[Run]) -> "Samples":
-        parts = []
-        for i, run in enumerate(runs):
-            m = run.measurement
-            ref = run.trajectory.at(m.t)
-            parts.append((ref.s, ref.sd, ref.sdd, m.tau, np.full(m.t.size, i)))
-        s, sd, sdd, tau, index = (np.concatenate([p[k] for p in parts]) for k in range(5))
-        return cls(s, sd, sdd, tau, index)
-
-
-class TorqueMap:
-    """The fitted torque map of a path: mean and standard deviation of every joint's torque.
-
-    Args:
-        path: The path.
-        torque_limit: Per-joint limits [N·m] (the prior's scale).
-        nominal: ``nominal(s) -> (a, b, g)`` of a model (the prior mean), or None.
-        knots: Hat functions per term.
-    """
-
-    def __init__(self, path: Path, torque_limit, nominal=None, knots: int = KNOTS):
-        self.path, self.limit, self.nominal, self.knots = path, np.asarray(torque_limit, float), nominal, knots
-
-    # Features ---------------------------------------------------------------
-    def _design(self, s, sd, sdd, j: int, dq=None) -> np.ndarray:
-        basis = hat_basis(s, self.knots)
-        if dq is None:
-            dq = self.path.dq(s)
-        qd = dq[:, j] * sd
-        return np.hstack([basis * sdd[:, None], basis * (sd ** 2)[:, None], basis,
-                          qd[:, None], np.tanh(qd / COULOMB_SPEED)[:, None]])
-
-    def _prior_mean(self, s, sd, sdd) -> np.ndarray:
-        if self.nominal is None:
-            return np.zeros((np.size(s), self.limit.size))
-        a, b, g = self.nominal(s)
-        return a * sdd[:, None] + b * (sd ** 2)[:, None] + g
-
-    def fit(self, samples: Samples) -> "TorqueMap":
-        """Fit every joint from ``samples``; returns self."""
-        k = self.knots
-        y = samples.tau - self._prior_mean(samples.s, samples.sd, samples.sdd)
-        dq = self.path.dq(samples.s)
-        # Each term's prior size: as large as the limit at the largest s̈, ṡ², q̇ the runs reached.
-        sdd_ref = max(float(np.percentile(np.abs(samples.sdd), 90)), 1e-3)
-        x_ref = max(float(np.percentile(samples.sd ** 2, 90)), 1e-3)
-        second = np.diff(np.eye(k), 2, axis=0)
-        self.theta, self.cov, self.noise = [], [], []
-        for j, limit in enumerate(self.limit):
-            X = self._design(samples.s, samples.sd, samples.sdd, j, dq)
-            qd_ref = max(float(np.max(np.abs(X[:, 3 * k]))), 1e-3)
-            size = np.r_[np.full(k, limit / sdd_ref), np.full(k, limit / x_ref), np.full(k, limit),
-                         limit / qd_ref, 0.2 * limit]
-            precision = np.diag(1.0 / size ** 2)
-            for t in range(3):
-                block = slice(t * k, (t + 1) * k)
-                precision[block, block] += second.T @ second / (ROUGHNESS * size[t * k]) ** 2
-            noise2 = (0.02 * limit) ** 2
-            # einsum, not BLAS: the same sums in the same order whatever the arrays' alignment
-            # (a BLAS kernel chosen by alignment moved T in the 10th digit between two seeded runs).
-            gram, moment = np.einsum("ki,kj->ij", X, X), np.einsum("ki,k->i", X, y[:, j])
-            for _ in range(3):        # the noise level from the residuals, then the fit again
-                weight = 1.0 / (noise2 * CORRELATED_SAMPLES)
-                cov = np.linalg.inv(gram * weight + precision)
-                theta = np.einsum("ij,j->i", cov, moment) * weight
-                noise2 = max(float(np.mean((y[:, j] - np.einsum("ki,i->k", X, theta)) ** 2)), (1e-3 * limit) ** 2)
-            self.theta.append(theta)
-            self.cov.append(0.5 * (cov + cov.T))
-            self.noise.append(np.sqrt(noise2))
-        return self
-
-    # What the fit says --------------------------------------------------------
-    def predict(self, s, sd, sdd) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and standard deviation of the torques at states ``(s, ṡ, s̈)`` [N·m], each ``(K, dof)``."""
-        s, sd, sdd = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (s, sd, sdd))
-        dq = self.path.dq(s)
-        mean = self._prior_mean(s, sd, sdd)
-        std = np.empty_like(mean)
-        for j in range(self.limit.size):
-            X = self._design(s, sd, sdd, j, dq)
-            mean[:, j] += np.einsum("ki,i->k", X, self.theta[j])
-            std[:, j] = np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", X, self.cov[j], X), 0.0))
-        return mean, std
-
-    def terms(self, s) -> dict[str, np.ndarray]:
-        """The map's terms at ``s``, each ``(K, dof)`` [N·m per unit]: ``a`` (× s̈), ``b`` (× ṡ²),
-        ``c`` (constant), ``viscous`` (per joint, × q̇) and ``coulomb`` (per joint)."""
-        s = np.atleast_1d(np.asarray(s, dtype=float))
-        k, basis = self.knots, hat_basis(s, self.knots)
-        theta = np.array(self.theta)                          # (dof, 3k + 2)
-        def on(part):
-            return np.einsum("ki,ji->kj", basis, part)
-        out = {"a": on(theta[:, :k]), "b": on(theta[:, k:2 * k]), "c": on(theta[:, 2 * k:3 * k]),
-               "viscous": theta[:, 3 * k], "coulomb": theta[:, 3 * k + 1]}
-        if self.nominal is not None:
-            a, b, g = self.nominal(s)
-            out["a"], out["b"], out["c"] = out["a"] + a, out["b"] + b, out["c"] + g
-        return out
+#: Hat functions per term of the closed loop's maps: its inertia term holds the transients, so
+#: the maps can follow the path's torques closely (fitted to the true torques of the payload's
+#: cosine, 12 knots leave 7.7% of the elbow's limit rms, 24 knots 0.6%, 40 knots 0.2%; but 40
+#: knots fitted to one run are so unsure of other speeds that the next plan is 2.3× the oracle's T).
+LOOP_KNOTS = 24
+#: Default time window every plan is averaged over [s] (a 25 Hz servo's transients after a
+#: step of s̈ last ~40 ms; a 20 ms ramp cuts a 3 kg payload's wrist transient from 1.33 to
+#: 0.62 of its limit for +0.7% in T).
+SMOOTH = 0.02
 
 
 class TorqueMapConstraints(KinematicConstraints):
@@ -199,17 +88,27 @@ class TorqueMapConstraints(KinematicConstraints):
         reference: ``(s, ṡ)`` of the time law the margins and the viscous tangent are taken at.
         margin_up, margin_down: Margins below the upper and above the lower limit on the points
             ``reference[0]``, each ``(P, dof)`` [N·m].
+        smooth: Window the time law on these rows is averaged over [s] (:meth:`time_law`).
     """
 
     name = "torque-map"
 
     def __init__(self, path, velocity, acceleration, *, torque, torque_map: TorqueMap, reference,
-                 margin_up, margin_down):
+                 margin_up, margin_down, smooth: float = 0.0):
         super().__init__(path, velocity, acceleration)
         self.torque = np.asarray(torque, dtype=float)
         self.map = torque_map
         self.ref_s, self.ref_sd = (np.asarray(v, dtype=float) for v in reference)
         self.margin_up, self.margin_down = np.asarray(margin_up, float), np.asarray(margin_down, float)
+        #: The time law the update planned on these rows (what the loop runs), if any.
+        self.plan: Trajectory | None = None
+        self.smooth = float(smooth)
+
+    def time_law(self, path) -> Trajectory:
+        """The time law to run on these rows: the update's plan, or the continuous solve smoothed."""
+        if self.plan is not None and path is self.path:
+            return self.plan
+        return time_optimal(self, path, smooth=self.smooth)
 
     def _at(self, table: np.ndarray, s: np.ndarray) -> np.ndarray:
         return np.column_stack([np.interp(s, self.ref_s, table[:, j]) for j in range(table.shape[1])])
@@ -262,21 +161,31 @@ class TorqueMapUpdate(Update):
         confidence: Standard deviations of the fit kept as margin [-].
         improve: After a clean run, plan again with what it measured while that is predicted
             faster by more than this fraction [-] (0: stop at the first clean run).
+        smooth: Window every plan is averaged over in time [s] (0: none), where the runs
+            measured a tracking error (a plant that tracks exactly has no transients to spare).
+        transients: Predict the servo's transients from the fitted closed loop (False: keep the
+            largest residual measured near each s, the update's earlier rule).
     """
 
     name = "torque-map"
     continuous = True
 
-    def __init__(self, prior: str = "none", confidence: float = 2.0, improve: float = 0.005):
+    def __init__(self, prior: str = "none", confidence: float = 2.0, improve: float = 0.005,
+                 smooth: float = SMOOTH, transients: bool = True):
         if prior not in PRIORS:
             raise ConfigError(f"update torque-map: prior must be one of {', '.join(PRIORS)}, got {prior!r}")
         self.prior = prior
         self.confidence = check_number(confidence, "confidence", 0.0, 10.0, where="update torque-map: ")
         self.improve_by = check_number(improve, "improve", 0.0, 0.5, where="update torque-map: ")
+        self.smooth = check_number(smooth, "smooth", 0.0, 1.0, unit="s", where="update torque-map: ")
+        if not isinstance(transients, bool):
+            raise ConfigError(f"update torque-map: transients must be true or false, got {transients!r}")
+        self.transients = transients
         self.context: UpdateContext | None = None
 
     def params(self) -> dict:
-        return {"prior": self.prior, "confidence": self.confidence, "improve": self.improve_by, "knots": KNOTS}
+        return {"prior": self.prior, "confidence": self.confidence, "improve": self.improve_by, "knots": KNOTS,
+                "smooth": self.smooth, "transients": self.transients, "loop_knots": LOOP_KNOTS}
 
     def prepare(self, context: UpdateContext) -> None:
         self.context = context
@@ -322,53 +231,115 @@ class TorqueMapUpdate(Update):
             raise LearningError(f"update torque-map: no run so far measured two samples (run {history[-1].k} "
                                 f"stopped at its start), so there is nothing to fit")
         samples = Samples.of(runs)
-        fit = TorqueMap(ctx.path, ctx.torque, self._nominal()).fit(samples)
+        nominal = self._nominal()
+        loop = ClosedLoop.fit(samples, ctx.path, ctx.torque, nominal, knots=LOOP_KNOTS) if self.transients else None
+        fit = loop.need if loop is not None else TorqueMap(ctx.path, ctx.torque, nominal).fit(samples)
         s = np.linspace(0.0, 1.0, MARGIN_POINTS)
         newest = history[-1]
-        up, down = self._residual_margins(fit, samples, s)
+        measured = self._residual_margins(fit, samples, s)
+        # The runs' control period: the closed loop's prediction samples as they did.
+        period = float(np.median(np.diff(runs[-1].measurement.t)))
+        up, down = measured if loop is None else self._unexplained(loop, runs, s, measured, period)
         self._check_feasible(fit, samples, s)
-        reference = newest.trajectory
+        # Each window the plan may be averaged over, the fastest plan kept: smoothing costs about
+        # its window in T, and pays only where the transients it removes were the margin.
+        windows = sorted({0.0, self.smooth}) if np.any(samples.error) else [0.0]
+        best, failure = None, None
+        for window in windows:
+            try:
+                result = self._margin_plan(fit, loop, newest.trajectory, s, (up, down), measured, period, window)
+            except LearningError as exc:
+                failure = exc
+                continue
+            if best is None or result[1].duration < best[1].duration:
+                best = result
+        if best is None:
+            assert failure is not None
+            raise failure
+        return best
+
+    def _margin_plan(self, fit: TorqueMap, loop: ClosedLoop | None, reference: Trajectory, s: np.ndarray,
+                     misses, measured, period: float, window: float) -> tuple[TorqueMapConstraints, Trajectory]:
+        """The rows and their plan averaged over ``window`` seconds, with margins placed at the
+        plan's own states: ``confidence`` × σ of the fit, the predicted transient and ``misses``
+        (what the prediction missed on the runs, or the measured residuals), each side."""
+        ctx = self._ctx()
+        up, down = misses
         std = np.zeros((s.size, ctx.torque.size))
+        swing_up, swing_down = np.zeros_like(std), np.zeros_like(std)
         constraints, plan = None, reference
         for _ in range(MARGIN_ITERATIONS):
-            # Margins at the states the plan itself reaches: σ there, never less than before, until
-            # the plan's own σ is inside the margin it was solved with (the margins only grow).
+            # Margins at the states the plan itself reaches: σ and the predicted transient there,
+            # never less than before, until the plan's own are inside the margins it was solved
+            # with (the margins only grow).
             ref = _states_at(reference, s)
             here = fit.predict(s, ref[0], ref[1])[1]
-            if constraints is not None and np.all(here <= std * (1 + 1e-3) + 1e-9 * ctx.torque):
+            # The newest run's own transients are in what it measured, not the next plan's.
+            at_up, at_down = (np.zeros_like(std), np.zeros_like(std)) if constraints is None else \
+                self._transient_margins(loop, reference, s, measured, period)
+            tolerance = 1e-3 * ctx.torque
+            if constraints is not None and np.all(here <= std * (1 + 1e-3) + 1e-9 * ctx.torque) and \
+                    np.all(at_up <= swing_up + tolerance) and np.all(at_down <= swing_down + tolerance):
                 break
             trial = np.maximum(std, here)
+            trial_up, trial_down = np.maximum(swing_up, at_up), np.maximum(swing_down, at_down)
             candidate = TorqueMapConstraints(
                 ctx.path, ctx.velocity, ctx.acceleration, torque=ctx.torque, torque_map=fit,
-                reference=(s, ref[0]), margin_up=self.confidence * trial + up,
-                margin_down=self.confidence * trial + down)
+                reference=(s, ref[0]), margin_up=self.confidence * trial + up + trial_up,
+                margin_down=self.confidence * trial + down + trial_down, smooth=window)
             try:
-                reference = time_optimal(candidate, ctx.path)
+                # One solve while placing the margins (any excess of the average slows it all);
+                # the rows' final plan draws the bounds in where it is over instead.
+                reference = time_optimal(candidate, ctx.path, smooth=window, tightenings=1)
             except LearningError:
                 if constraints is None:
                     raise
                 break           # wider margins leave no motion: keep the last rows that did
+            candidate.plan = reference
             constraints, std, plan = candidate, trial, reference
+            swing_up, swing_down = trial_up, trial_down
         assert constraints is not None
+        if window > 0.0:
+            plan = constraints.plan = time_optimal(constraints, ctx.path, smooth=window)
         return constraints, plan
+
+    def _transient_margins(self, loop: ClosedLoop | None, trajectory: Trajectory, s: np.ndarray, measured,
+                           period: float):
+        """The servo's transient the closed loop predicts for ``trajectory`` on each side of the
+        map, largest within :data:`RESIDUAL_WINDOW` of each point ``s`` (the residuals measured,
+        ``measured``, where there is no loop or its prediction diverges), each ``(P, dof)`` [N·m]."""
+        if loop is None:
+            return np.zeros_like(measured[0]), np.zeros_like(measured[1])
+        predicted = loop.transients(trajectory, period)
+        if predicted is None:
+            return measured
+        at, r = predicted
+        return _window_extremes(at, r, s, TRANSIENT_WINDOW)
+
+    def _unexplained(self, loop: ClosedLoop, runs: Sequence[Run], s: np.ndarray, measured, period: float):
+        """What the closed loop's prediction missed on every run so far, on each side, largest
+        within :data:`RESIDUAL_WINDOW` of each point ``s``, each ``(P, dof)`` [N·m]; the measured
+        residuals if it diverges on one of them."""
+        positions, misses = [], []
+        for run in runs:
+            m = run.measurement
+            predicted = loop.transients(run.trajectory, period)
+            if predicted is None:
+                return measured
+            ref = run.trajectory.at(m.t)
+            k = min(m.t.size, predicted[1].shape[0])
+            expected = loop.need.predict(ref.s[:k], ref.sd[:k], ref.sdd[:k], spread=False)[0] + predicted[1][:k]
+            positions.append(ref.s[:k])
+            misses.append(m.tau[:k] - expected)
+        return _window_extremes(np.concatenate(positions), np.concatenate(misses), s, MISS_WINDOW)
 
     def _residual_margins(self, fit: TorqueMap, samples: Samples, s: np.ndarray):
         """Largest residual of every run on each side of the fit within :data:`RESIDUAL_WINDOW` of
         each point ``s``, each ``(P, dof)`` [N·m]. Every run counts, never only the newest: the
         servo's transients move with the plan (a residual scaled down with a slower plan's speed
         measured over again: 2 of 6 cases clean in 10 runs against 6 of 6, benchmark of issue 16)."""
-        mean, _ = fit.predict(samples.s, samples.sd, samples.sdd)
-        residual = samples.tau - mean
-        order = np.argsort(samples.s)
-        residual = residual[order]
-        lo, hi = _windows(samples.s[order], s)
-        up, down = np.zeros((s.size, residual.shape[1])), np.zeros((s.size, residual.shape[1]))
-        for k in range(s.size):
-            if hi[k] > lo[k]:
-                window = residual[lo[k]:hi[k]]
-                up[k] = np.maximum(window.max(axis=0), 0.0)
-                down[k] = np.maximum(-window.min(axis=0), 0.0)
-        return up, down
+        mean, _ = fit.predict(samples.s, samples.sd, samples.sdd, spread=False)
+        return _window_extremes(samples.s, samples.tau - mean, s)
 
     def _check_feasible(self, fit: TorqueMap, samples: Samples, s: np.ndarray) -> None:
         """Refuse a path on which holding still alone takes more than a limit: the fit says so
@@ -389,11 +360,26 @@ class TorqueMapUpdate(Update):
                 f"{ctx.torque[j]:g} N·m, at any speed")
 
 
-def _windows(at: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _window_extremes(at: np.ndarray, values: np.ndarray, s: np.ndarray,
+                     half_width: float = RESIDUAL_WINDOW) -> tuple[np.ndarray, np.ndarray]:
+    """Largest positive and largest negative (as a positive number) of ``values`` (K, dof) at the
+    path positions ``at`` within ``half_width`` of each point ``s``, each ``(P, dof)``."""
+    order = np.argsort(at, kind="stable")
+    values = values[order]
+    lo, hi = _windows(at[order], s, half_width)
+    up, down = np.zeros((s.size, values.shape[1])), np.zeros((s.size, values.shape[1]))
+    for k in np.flatnonzero(hi > lo):
+        window = values[lo[k]:hi[k]]
+        up[k] = np.maximum(window.max(axis=0), 0.0)
+        down[k] = np.maximum(-window.min(axis=0), 0.0)
+    return up, down
+
+
+def _windows(at: np.ndarray, s: np.ndarray, half_width: float = RESIDUAL_WINDOW) -> tuple[np.ndarray, np.ndarray]:
     """Index bounds ``[lo, hi)`` into the sorted sample positions ``at`` of the samples within
-    :data:`RESIDUAL_WINDOW` of each point ``s``."""
-    return (np.searchsorted(at, s - RESIDUAL_WINDOW, side="left"),
-            np.searchsorted(at, s + RESIDUAL_WINDOW, side="right"))
+    ``half_width`` of each point ``s``."""
+    return (np.searchsorted(at, s - half_width, side="left"),
+            np.searchsorted(at, s + half_width, side="right"))
 
 
 def _slowest_measured(samples: Samples, s: np.ndarray) -> np.ndarray:

@@ -1,0 +1,97 @@
+"""The closed loop fitted from the runs (servo gains, coupled inertia) and the smoothed time law."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from topto.core.constraints import KinematicConstraints
+from topto.core.errors import ConfigError
+from topto.core.topp import kinematic_excess, row_excess, smoothed, time_optimal
+from topto.plants.mujoco_plant import MujocoPlant
+from topto.plants.pinocchio_plant import PinocchioPlant
+from topto.robots import PAPER_ACCELERATION
+from topto.updates.closed_loop import ClosedLoop
+from topto.updates.torque_map import LOOP_KNOTS, Samples, TorqueMapUpdate
+
+PAPER_TORQUE = np.array([104.0, 103.0, 35.0, 8.0, 6.5, 6.5])
+
+
+class _Run:
+    """What the fits read of a run: its trajectory and what the plant measured."""
+
+    def __init__(self, plant, trajectory):
+        self.trajectory, self.measurement = trajectory, plant.execute(trajectory)
+
+
+@pytest.fixture(scope="module")
+def payload(robot, cosine_path):
+    """MuJoCo under an unmodelled 3 kg payload; one run of the kinematic optimum on the cosine path."""
+    plant = MujocoPlant(robot, mismatch="payload", torque_limit=PAPER_TORQUE)
+    kinematic = KinematicConstraints(cosine_path, robot.velocity, PAPER_ACCELERATION)
+    first = time_optimal(kinematic, cosine_path)
+    return plant, kinematic, _Run(plant, first)
+
+
+def test_one_run_identifies_the_servo_of_the_joints_it_moved_off_their_reference(robot, cosine_path, payload):
+    plant, _, run = payload
+    loop = ClosedLoop.fit(Samples.of([run]), cosine_path, PAPER_TORQUE, knots=LOOP_KNOTS)
+    assert loop is not None
+    # The elbow and the wrists track with errors the gains are told from; joints 1, 2, 6 within noise.
+    assert loop.active[2:5].all()
+    kp, kd = plant.gains(run.trajectory.at(np.zeros(1)).q[0])
+    assert np.allclose(loop.kp[2:5], kp[2:5], rtol=0.05), (loop.kp, kp)
+    assert np.allclose(loop.kd[2:5], kd[2:5], rtol=0.1), (loop.kd, kd)
+
+
+def test_the_loop_predicts_another_plans_transients_where_the_map_alone_cannot(robot, cosine_path, payload):
+    """Fitted on two runs at two speeds, it predicts the torque a third, smoothed plan measures."""
+    plant, kinematic, run = payload
+    runs = [run, _Run(plant, Trajectory_scaled(run.trajectory, 0.7))]
+    loop = ClosedLoop.fit(Samples.of(runs), cosine_path, PAPER_TORQUE, knots=LOOP_KNOTS)
+    plan = smoothed(Trajectory_scaled(run.trajectory, 0.85), 0.02)
+    measured = plant.execute(plan)
+    ref = plan.at(measured.t)
+    need = loop.need.predict(ref.s, ref.sd, ref.sdd)[0]
+    _, transient = loop.transients(plan, plant.control_period)
+    k = min(measured.t.size, transient.shape[0])
+    peak = np.abs(measured.tau[:k]).max(axis=0) / PAPER_TORQUE
+    with_loop = np.abs(need[:k] + transient[:k]).max(axis=0) / PAPER_TORQUE
+    map_alone = np.abs(need[:k]).max(axis=0) / PAPER_TORQUE
+    # Joints 3 and 5 (the elbow and the payload's wrist): the map alone misses their transients.
+    for j in (2, 4):
+        assert abs(with_loop[j] - peak[j]) < 0.08, (j, with_loop, peak)      # measured: 0.015, 0.054
+        assert abs(map_alone[j] - peak[j]) > 2 * abs(with_loop[j] - peak[j]), (j, map_alone, with_loop, peak)
+
+
+def Trajectory_scaled(trajectory, factor):
+    """``trajectory`` run ``factor`` times as fast (ṡ × factor)."""
+    from topto.core.trajectory import Trajectory
+
+    return Trajectory(trajectory.path, trajectory.s, trajectory.sd * factor)
+
+
+def test_a_plant_that_tracks_exactly_has_no_closed_loop_to_fit(robot, line_path):
+    plant = PinocchioPlant(robot, mismatch="payload", torque_limit=PAPER_TORQUE)
+    law = time_optimal(KinematicConstraints(line_path, robot.velocity, PAPER_ACCELERATION), line_path)
+    assert ClosedLoop.fit(Samples.of([_Run(plant, Trajectory_scaled(law, 0.7))]), line_path, PAPER_TORQUE) is None
+
+
+def test_the_smoothed_law_ramps_every_step_of_sdd_and_keeps_the_rows(robot, cosine_path):
+    kinematic = KinematicConstraints(cosine_path, robot.velocity, PAPER_ACCELERATION)
+    law = time_optimal(kinematic, cosine_path)
+    smooth = time_optimal(kinematic, cosine_path, smooth=0.02)
+    assert row_excess(kinematic, smooth) <= 1.0 and kinematic_excess(kinematic, smooth).max() <= 1.0
+    assert law.duration < smooth.duration <= law.duration + 0.02 * 1.25      # about its window in T
+    # |Δs̈| between 1 ms samples: a step of the time-optimal law, a ramp of the smoothed one.
+    jump = np.abs(np.diff(law.sample(1e-3).sdd)).max()
+    ramp = np.abs(np.diff(smooth.sample(1e-3).sdd)).max()
+    assert ramp < jump / 5, (ramp, jump)
+    assert smoothed(law, 0.0) is law
+
+
+def test_bad_smoothing_options_are_one_line():
+    with pytest.raises(ConfigError, match="smooth"):
+        TorqueMapUpdate(smooth=-0.1)
+    with pytest.raises(ConfigError, match="transients must be true or false"):
+        TorqueMapUpdate(transients="yes")

@@ -1,0 +1,199 @@
+r"""The closed loop the runs measured, fitted from them, to predict a plan's tracking transients.
+
+A servo drives each joint with its own feedforward plus feedback on the tracking error
+``e = q_ref − q`` (every plant returns the ``q`` it measured):
+
+.. math::  \tau = F(s, \dot s, \ddot s) + K_p\,e + K_d\,\dot e
+           = T(s, \dot s, \ddot s) - M(s)\,\ddot e
+
+``F`` is the drive's feedforward and ``T`` the torque the path really takes on the reference
+(both torque maps of the form of :class:`~topto.updates.torque_fit.TorqueMap`), ``M`` the arm's
+inertia (coupled: a payload ties the wrists to the upper arm), ``K_p, K_d`` the drive's gains.
+Every sample is linear in each side's unknowns, so both are Bayesian least squares over every
+run. Between them they say how the error moves on *any* plan:
+``M ë + K_d ė + K_p e = T − F``, a linear system driven by the map's mismatch, which
+:meth:`ClosedLoop.transients` integrates along a candidate plan. The measured torque then is
+``T − M ë``: the transient the planner keeps as margin, predicted for the plan itself instead
+of the largest residual of earlier, different runs.
+
+No part of it is a model of the arm given in advance: ``prior=nominal`` only starts ``T`` and
+``F`` at the nominal model's torques. Where a fit is not physical (no tracking error measured,
+gains or inertia not positive, the integration diverges) there is no closed loop and the update
+keeps the measured residuals as margins.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from topto.core.jit import njit
+from topto.core.trajectory import Trajectory
+from topto.updates.torque_fit import KNOTS, Samples, TorqueMap, hat_basis
+
+__all__ = ["ClosedLoop", "MASS_KNOTS", "SUBSTEPS"]
+
+#: Hat functions along s for each entry of the inertia M(s): the arm's inertia along a path
+#: changes with its pose, slowly against the map's terms.
+MASS_KNOTS = 2
+#: Integration steps per control period for the error dynamics (a drive's loop runs faster
+#: than its setpoints; at 1 ms and 25 Hz servos the error's step response is ~6 steps long).
+SUBSTEPS = 4
+#: Smallest tracking error, relative to the path's joint travel, that tells the gains apart
+#: from noise [-]: below it the plant tracks (or reports) the reference exactly.
+TRACKING_FLOOR = 1e-6
+#: An integrated error over this is a diverging fit, not a prediction [rad].
+DIVERGED = 0.5
+#: Smallest eigenvalue of the active joints' inertia, × its largest [-].
+MASS_FLOOR = 1e-3
+#: A joint's gains count as measured where each is this many standard deviations of its fit [-].
+CLEAR = 5.0
+
+
+class ClosedLoop:
+    """Fitted ``T``, ``F``, ``M(s)``, ``K_p``, ``K_d`` of a path (use :meth:`fit`).
+
+    Only the joints whose feedback the runs measured clearly (:data:`CLEAR`) take part in the
+    error dynamics: a joint that tracks within its sensor's noise is taken to track exactly (its
+    gains cannot be told from the noise), and the transient the others' coupling puts on its
+    torque is left to what the prediction misses on the runs.
+
+    Attributes:
+        need: The torque map ``T`` the reference takes (the planner's rows).
+        feedforward: The torque map ``F`` the drive commands along the reference.
+        active: The joints in the error dynamics, boolean ``(dof,)``.
+        kp, kd: Their gains [N·m/rad], [N·m·s/rad] (every joint's; used where active).
+    """
+
+    def __init__(self, need: TorqueMap, feedforward: TorqueMap, mass_theta: np.ndarray, active, kp, kd,
+                 mass_knots: int = MASS_KNOTS):
+        self.need, self.feedforward = need, feedforward
+        self.mass_theta = mass_theta                 # (dof, active, mass_knots): row j, active column k
+        self.active = np.asarray(active, bool)
+        self.kp, self.kd = np.asarray(kp, float), np.asarray(kd, float)
+        self.mass_knots = mass_knots
+        #: The map of ``T − F``, what drives the error (set by :meth:`fit`).
+        self.drive: TorqueMap | None = None
+
+    @classmethod
+    def fit(cls, samples: Samples, path, torque_limit, nominal=None, knots: int = KNOTS,
+            mass_knots: int = MASS_KNOTS) -> "ClosedLoop | None":
+        """The closed loop from every sample, or None where the runs cannot tell it (no joint's
+        feedback measured clearly, no positive inertia)."""
+        limit = np.asarray(torque_limit, dtype=float)
+        travel = np.maximum(np.ptp(path.q(np.linspace(0.0, 1.0, 201)), axis=0), 1e-3)
+        if np.max(np.abs(samples.error) / travel) < TRACKING_FLOOR:
+            return None
+        err_scale = np.maximum(np.percentile(np.abs(samples.error), 99, axis=0), 1e-12)
+        rate_scale = np.maximum(np.percentile(np.abs(samples.error_rate), 99, axis=0), 1e-12)
+
+        def gains(j):
+            columns = np.column_stack([samples.error[:, j], samples.error_rate[:, j]])
+            # Weak: a stiff servo holds the limit at the largest error the runs measured, ×10.
+            sizes = np.array([10 * limit[j] / err_scale[j], 10 * limit[j] / rate_scale[j]])
+            return columns, sizes, []
+
+        feedforward = TorqueMap(path, limit, nominal, knots).fit(samples, extra=gains)
+        theta, std = np.array(feedforward.extra_theta), np.array(feedforward.extra_std)
+        kp, kd = theta[:, 0], theta[:, 1]
+        active = np.all(theta > CLEAR * std, axis=1)
+        if not active.any():
+            return None
+        columns_of = np.flatnonzero(active)
+        basis = hat_basis(samples.s, mass_knots)
+        accel_scale = np.maximum(np.percentile(np.abs(samples.error_accel), 99, axis=0), 1e-6)
+
+        def inertia(j):
+            # τ_j = T_j − Σ_k M_jk(s) ë_k: the coefficients of −hat(s)·ë_k are M_jk at the knots.
+            columns = np.hstack([-basis * samples.error_accel[:, k:k + 1] for k in columns_of])
+            sizes = np.concatenate([np.full(mass_knots, 10 * limit[j] / accel_scale[k]) for k in columns_of])
+            return columns, sizes, [(i * mass_knots, mass_knots) for i in range(columns_of.size)]
+
+        need = TorqueMap(path, limit, nominal, knots).fit(samples, extra=inertia)
+        mass = np.array(need.extra_theta).reshape(limit.size, columns_of.size, mass_knots)
+        loop = cls(need, feedforward, mass, active, kp, kd, mass_knots)
+        # The drive T − F fitted to what the error measured, M ë + K_d ė + K_p e, not as the
+        # difference of two fits: each absorbs some of the other's step responses, and their
+        # difference at a step of s̈ came out 7× too small (line, payload, run 1).
+        m = loop.mass(samples.s)
+        drive = np.einsum("kja,ka->kj", m, samples.error_accel[:, active]) + kp * samples.error + kd * samples.error_rate
+        loop.drive = TorqueMap(path, limit, None, knots).fit(
+            Samples(samples.s, samples.sd, samples.sdd, drive, samples.run, samples.error, samples.error_rate,
+                    samples.error_accel))
+        top = np.linalg.eigvalsh(loop.mass(np.linspace(0.0, 1.0, mass_knots))[:, active, :])[:, -1]
+        return loop if np.all(top > 0.0) else None
+
+    def mass(self, s) -> np.ndarray:
+        """The inertia's columns of the active joints at ``s``, ``(K, dof, active)`` [kg·m²]. The
+        active block is made symmetric and positive definite: an eigenvalue the runs left under
+        :data:`MASS_FLOOR` of the largest (a direction they hardly excited) is raised to it, a
+        fast mode that adds no transient of its own."""
+        basis = hat_basis(np.atleast_1d(s), self.mass_knots)
+        m = np.einsum("kn,ijn->kij", basis, self.mass_theta)
+        rows = np.flatnonzero(self.active)
+        block = m[:, rows, :]
+        values, vectors = np.linalg.eigh(0.5 * (block + np.transpose(block, (0, 2, 1))))
+        values = np.maximum(values, MASS_FLOOR * values[:, -1:])
+        m[:, rows, :] = np.einsum("kij,kj,klj->kil", vectors, values, vectors)
+        return m
+
+    def transients(self, trajectory: Trajectory, period: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(s, r)`` at every control sample of ``trajectory``: the torque the loop is predicted to
+        measure less the map ``T`` there, ``r = −M ë`` (K, dof) [N·m]; None if it diverges."""
+        count = int(np.ceil(trajectory.duration / period - 1e-9)) + 1
+        h = period / SUBSTEPS
+        fine = trajectory.at(np.arange(count * SUBSTEPS) * h)
+        need = self.need.predict(fine.s, fine.sd, fine.sdd, spread=False)[0]
+        drive = self.drive.predict(fine.s, fine.sd, fine.sdd, spread=False)[0][:, self.active]
+        block = np.ascontiguousarray(self.mass(fine.s)[:, self.active, :])
+        # Only the active joints' own rows: a joint the runs hardly moved off its reference has
+        # its coupling fitted from noise (its transient stays in what the prediction misses).
+        coupling = np.zeros((fine.s.size, self.active.size, block.shape[2]))
+        coupling[:, self.active, :] = np.eye(block.shape[2])
+        kp, kd = self.kp[self.active], self.kd[self.active]
+        step_inverse = np.linalg.inv(block + np.diag(h * kd + h * h * kp))
+        r = _integrate(block, step_inverse, coupling, drive, kp, kd, h)
+        if not np.all(np.isfinite(r)):
+            return None
+        return fine.s[::SUBSTEPS], r[::SUBSTEPS]
+
+
+@njit(cache=True)
+def _integrate(mass, step_inverse, coupling, drive, kp, kd, h):
+    """Backward Euler of ``M_AA ë + K_d ė + K_p e = drive`` from rest (stable however stiff the
+    fitted inertia's smallest direction is; ``step_inverse = (M_AA + h K_d + h² K_p)⁻¹`` per
+    step); returns ``−coupling (drive − K_p e − K_d ė)`` at each step's start, inf from where
+    |e| passes DIVERGED. Loops, not ``@``: a few joints, and no BLAS to compile."""
+    n, active = drive.shape
+    rows = coupling.shape[1]
+    e = np.zeros(active)
+    rate = np.zeros(active)
+    force = np.zeros(active)
+    rhs = np.zeros(active)
+    out = np.empty((n, rows))
+    for i in range(n):
+        for a in range(active):
+            force[a] = drive[i, a] - kp[a] * e[a] - kd[a] * rate[a]
+        for j in range(rows):
+            total = 0.0
+            for a in range(active):
+                total += coupling[i, j, a] * force[a]
+            out[i, j] = -total
+        # (M + h K_d + h² K_p) ė⁺ = M ė + h (drive − K_p e)
+        for a in range(active):
+            total = h * (drive[i, a] - kp[a] * e[a])
+            for b in range(active):
+                total += mass[i, a, b] * rate[b]
+            rhs[a] = total
+        worst = 0.0
+        for a in range(active):
+            total = 0.0
+            for b in range(active):
+                total += step_inverse[i, a, b] * rhs[b]
+            rate[a] = total
+        for a in range(active):
+            e[a] += h * rate[a]
+            worst = max(worst, abs(e[a]))
+        if not worst <= DIVERGED:
+            out[i:] = np.inf
+            break
+    return out
