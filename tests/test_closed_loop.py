@@ -53,7 +53,7 @@ def test_the_loop_predicts_another_plans_transients_where_the_map_alone_cannot(r
     measured = plant.execute(plan)
     ref = plan.at(measured.t)
     need = loop.need.predict(ref.s, ref.sd, ref.sdd)[0]
-    _, transient = loop.transients(plan, plant.control_period)
+    _, _, transient = loop.transients(plan, plant.control_period)
     k = min(measured.t.size, transient.shape[0])
     peak = np.abs(measured.tau[:k]).max(axis=0) / PAPER_TORQUE
     with_loop = np.abs(need[:k] + transient[:k]).max(axis=0) / PAPER_TORQUE

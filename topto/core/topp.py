@@ -22,6 +22,10 @@ spline's curvature turns between 9 points (a CAM export's plan was 7% over its a
 limit between them). A segment over them there has the bounds at its two points drawn in by
 its excess and the law is solved again (:data:`TIGHTENINGS` times at most), so the slowing
 stays where the path needs it.
+
+With ``smooth``, the law is averaged over a time window (:func:`smoothed`: s̈ ramps instead of
+stepping, which a servo follows with far smaller transients) and the same drawing in happens
+where the average goes over a row.
 """
 
 from __future__ import annotations
@@ -180,12 +184,13 @@ def path_fractions(path: Path, points: int) -> np.ndarray:
     return need
 
 
-def kinematic_excess(constraints: ConstraintSet, trajectory: Trajectory) -> np.ndarray:
+def kinematic_excess(constraints: ConstraintSet, trajectory: Trajectory, points: int = POINTS) -> np.ndarray:
     """Largest kinematic row ratio of each segment of ``trajectory`` where its path needs more
     check points than :data:`CHECK_FRACTIONS` (:func:`path_fractions`); zeros elsewhere, which
     :func:`row_excess` checks, and for a set without kinematic rows. A trajectory on columns that
     are not uniform in s (a smoothed law) has each segment checked with the points of the
-    uniform :data:`POINTS` segment its middle lies in (its segments are no longer than those)."""
+    segment of the uniform split into ``points`` its middle lies in (the columns of a smoothed
+    law hold those of the uniform law it came from, so its segments are no longer)."""
     segments = np.arange(trajectory.s.size - 1)
     worst = np.zeros(segments.size)
     if not isinstance(constraints, KinematicConstraints):
@@ -194,8 +199,8 @@ def kinematic_excess(constraints: ConstraintSet, trajectory: Trajectory) -> np.n
         need = path_fractions(trajectory.path, trajectory.s.size)
     else:
         middle = 0.5 * (trajectory.s[1:] + trajectory.s[:-1])
-        need = path_fractions(trajectory.path, POINTS)[np.clip((middle * (POINTS - 1)).astype(np.int64), 0,
-                                                               POINTS - 2)]
+        need = path_fractions(trajectory.path, points)[np.clip((middle * (points - 1)).astype(np.int64), 0,
+                                                               points - 2)]
     kinematic = _KinematicRows(constraints)
     for count in np.unique(need[need > CHECK_FRACTIONS]):
         group = segments[need == count]
@@ -262,7 +267,8 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
             break
         over = np.where(between > 1.0, between * (1.0 + 1e-6), 1.0)
         shrink *= np.maximum(np.r_[over, 1.0], np.r_[1.0, over])
-    excess = max(row_excess(constraints, trajectory), kinematic_excess(constraints, trajectory).max(initial=0.0))
+    dense = between if smooth <= 0.0 else kinematic_excess(constraints, trajectory, s.size)
+    excess = max(row_excess(constraints, trajectory), dense.max(initial=0.0))
     if not np.isfinite(excess):
         raise LearningError("the constraints leave no motion somewhere on the path (a row allows rest only)")
     if excess > 1.0:
@@ -278,7 +284,7 @@ def _excess_by_point(constraints: ConstraintSet, trajectory: Trajectory, s: np.n
     # Both ends and the middle of each segment: where to draw in, not the final check (which
     # time_optimal makes at CHECK_FRACTIONS).
     own = np.maximum(_segment_excess(constraints, trajectory, np.arange(trajectory.s.size - 1), 3),
-                     kinematic_excess(constraints, trajectory))
+                     kinematic_excess(constraints, trajectory, s.size))
     middle = 0.5 * (trajectory.s[1:] + trajectory.s[:-1])
     index = np.clip((middle * (s.size - 1)).astype(np.int64), 0, s.size - 2)
     worst = np.zeros(s.size - 1)
@@ -311,7 +317,7 @@ def smoothed(trajectory: Trajectory, window: float) -> Trajectory:
     n = max(int(round(window / dt)), 2)
     t = np.arange(int(np.ceil(trajectory.duration / dt)) + n + 2) * dt
     s = trajectory.at(t).s
-    # s(t) is 0 before the start: the mean over [t − window, t] of s, and its exact derivative.
+    # s(t) is 0 before the start: the mean over [t − window, t] of s, and its derivative.
     total = np.concatenate([[0.0], np.cumsum(s)])
     index = np.arange(t.size)
     first = np.maximum(index - n + 1, 0)
@@ -320,6 +326,8 @@ def smoothed(trajectory: Trajectory, window: float) -> Trajectory:
     rate = (s - before) / (n * dt)
     end = int(np.argmax(mean >= 1.0 - 1e-12)) if np.any(mean >= 1.0 - 1e-12) else mean.size - 1
     mean, rate = np.maximum.accumulate(mean[:end + 1]), rate[:end + 1]
+    # rate[i] is the difference mean[i] − mean[i − 1] over dt: the velocity half a step back.
+    mean = np.r_[0.0, 0.5 * (mean[1:] + mean[:-1])]
     # Columns where the law is slow too (its start and end): the uniform ones and, inside those
     # that last over 2 COLUMN_PERIOD, one every COLUMN_PERIOD of the averaged law, so each ramp
     # of s̈ is held by many constant-s̈ segments.

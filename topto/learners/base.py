@@ -78,8 +78,9 @@ class LearnResult:
 
     def refined(self, problem: PhaseProblem, path) -> "LearnResult":
         """This result with the continuous time-optimal solve on ``problem``'s constraints (unchanged
-        when the problem does not know them), :func:`~topto.core.topp.time_optimal`; its time is
-        counted in ``learn_s`` (it is part of relearning)."""
+        when the problem does not know them), :func:`~topto.core.topp.time_optimal`, or the time
+        law the constraint set plans itself (its ``time_law(path)``, as the torque map's smoothed
+        plans); its time is counted in ``learn_s`` (it is part of relearning)."""
         if problem.constraints is None:
             return self
         t0 = time.perf_counter()

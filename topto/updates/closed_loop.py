@@ -30,7 +30,7 @@ from topto.core.jit import njit
 from topto.core.trajectory import Trajectory
 from topto.updates.torque_fit import KNOTS, Samples, TorqueMap, hat_basis
 
-__all__ = ["ClosedLoop", "MASS_KNOTS", "SUBSTEPS"]
+__all__ = ["ClosedLoop", "MASS_KNOTS", "SUBSTEPS", "tracking_error"]
 
 #: Hat functions along s for each entry of the inertia M(s): the arm's inertia along a path
 #: changes with its pose, slowly against the map's terms.
@@ -45,8 +45,17 @@ TRACKING_FLOOR = 1e-6
 DIVERGED = 0.5
 #: Smallest eigenvalue of the active joints' inertia, × its largest [-].
 MASS_FLOOR = 1e-3
+#: Inertia scale below which a fitted largest eigenvalue is taken as none [kg·m²].
+MASS_SCALE = 1e-9
 #: A joint's gains count as measured where each is this many standard deviations of its fit [-].
 CLEAR = 5.0
+
+
+def tracking_error(samples: Samples, path) -> bool:
+    """The runs measured a tracking error (over :data:`TRACKING_FLOOR` of a joint's travel):
+    a plant that tracks (or reports) its reference exactly has no servo transients."""
+    travel = np.maximum(np.ptp(path.q(np.linspace(0.0, 1.0, 201)), axis=0), 1e-3)
+    return bool(np.max(np.abs(samples.error) / travel) >= TRACKING_FLOOR)
 
 
 class ClosedLoop:
@@ -80,8 +89,7 @@ class ClosedLoop:
         """The closed loop from every sample, or None where the runs cannot tell it (no joint's
         feedback measured clearly, no positive inertia)."""
         limit = np.asarray(torque_limit, dtype=float)
-        travel = np.maximum(np.ptp(path.q(np.linspace(0.0, 1.0, 201)), axis=0), 1e-3)
-        if np.max(np.abs(samples.error) / travel) < TRACKING_FLOOR:
+        if not tracking_error(samples, path):
             return None
         err_scale = np.maximum(np.percentile(np.abs(samples.error), 99, axis=0), 1e-12)
         rate_scale = np.maximum(np.percentile(np.abs(samples.error_rate), 99, axis=0), 1e-12)
@@ -114,70 +122,69 @@ class ClosedLoop:
         # The drive T − F fitted to what the error measured, M ë + K_d ė + K_p e, not as the
         # difference of two fits: each absorbs some of the other's step responses, and their
         # difference at a step of s̈ came out 7× too small (line, payload, run 1).
-        m = loop.mass(samples.s)
-        drive = np.einsum("kja,ka->kj", m, samples.error_accel[:, active]) + kp * samples.error + kd * samples.error_rate
+        m = np.einsum("kn,ijn->kij", hat_basis(samples.s, mass_knots), mass)        # every row j, active columns
+        drive = (np.einsum("kja,ka->kj", m, samples.error_accel[:, active])
+                 + kp * samples.error + kd * samples.error_rate)
         loop.drive = TorqueMap(path, limit, None, knots).fit(
             Samples(samples.s, samples.sd, samples.sdd, drive, samples.run, samples.error, samples.error_rate,
                     samples.error_accel))
-        top = np.linalg.eigvalsh(loop.mass(np.linspace(0.0, 1.0, mass_knots))[:, active, :])[:, -1]
-        return loop if np.all(top > 0.0) else None
+        return None if loop.unphysical() else loop
+
+    def unphysical(self) -> bool:
+        """The fitted inertia has no positive eigenvalue somewhere along s (no arm)."""
+        at = np.linspace(0.0, 1.0, 201)
+        m = np.einsum("kn,ijn->kij", hat_basis(at, self.mass_knots), self.mass_theta[self.active])
+        return bool(np.any(np.linalg.eigvalsh(0.5 * (m + np.transpose(m, (0, 2, 1))))[:, -1] <= 0.0))
 
     def mass(self, s) -> np.ndarray:
-        """The inertia's columns of the active joints at ``s``, ``(K, dof, active)`` [kg·m²]. The
-        active block is made symmetric and positive definite: an eigenvalue the runs left under
-        :data:`MASS_FLOOR` of the largest (a direction they hardly excited) is raised to it, a
-        fast mode that adds no transient of its own."""
+        """The active joints' inertia block at ``s``, ``(K, active, active)`` [kg·m²], symmetric
+        and positive definite: an eigenvalue the runs left under :data:`MASS_FLOOR` of the largest
+        (a direction they hardly excited) is raised to it, a fast mode that adds no transient of
+        its own (the fit refuses an inertia with no positive eigenvalue)."""
         basis = hat_basis(np.atleast_1d(s), self.mass_knots)
-        m = np.einsum("kn,ijn->kij", basis, self.mass_theta)
-        rows = np.flatnonzero(self.active)
-        block = m[:, rows, :]
-        values, vectors = np.linalg.eigh(0.5 * (block + np.transpose(block, (0, 2, 1))))
-        values = np.maximum(values, MASS_FLOOR * values[:, -1:])
-        m[:, rows, :] = np.einsum("kij,kj,klj->kil", vectors, values, vectors)
-        return m
+        m = np.einsum("kn,ijn->kij", basis, self.mass_theta[self.active])
+        values, vectors = np.linalg.eigh(0.5 * (m + np.transpose(m, (0, 2, 1))))
+        values = np.maximum(values, MASS_FLOOR * np.maximum(values[:, -1:], MASS_SCALE))
+        return np.einsum("kij,kj,klj->kil", vectors, values, vectors)
 
-    def transients(self, trajectory: Trajectory, period: float) -> tuple[np.ndarray, np.ndarray] | None:
-        """``(s, r)`` at every control sample of ``trajectory``: the torque the loop is predicted to
-        measure less the map ``T`` there, ``r = −M ë`` (K, dof) [N·m]; None if it diverges."""
+    def transients(self, trajectory: Trajectory, period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(t, s, r)`` at every control sample of ``trajectory``: the torque the loop is predicted
+        to measure less the map ``T`` there, ``r = −M ë`` (K, dof) [N·m], 0 on the joints taken
+        to track exactly; None if the prediction diverges."""
         count = int(np.ceil(trajectory.duration / period - 1e-9)) + 1
         h = period / SUBSTEPS
         fine = trajectory.at(np.arange(count * SUBSTEPS) * h)
-        need = self.need.predict(fine.s, fine.sd, fine.sdd, spread=False)[0]
+        assert self.drive is not None
         drive = self.drive.predict(fine.s, fine.sd, fine.sdd, spread=False)[0][:, self.active]
-        block = np.ascontiguousarray(self.mass(fine.s)[:, self.active, :])
+        block = np.ascontiguousarray(self.mass(fine.s))
+        kp, kd = self.kp[self.active], self.kd[self.active]
+        try:
+            step_inverse = np.linalg.inv(block + np.diag(h * kd + h * h * kp))
+        except np.linalg.LinAlgError:
+            return None
         # Only the active joints' own rows: a joint the runs hardly moved off its reference has
         # its coupling fitted from noise (its transient stays in what the prediction misses).
-        coupling = np.zeros((fine.s.size, self.active.size, block.shape[2]))
-        coupling[:, self.active, :] = np.eye(block.shape[2])
-        kp, kd = self.kp[self.active], self.kd[self.active]
-        step_inverse = np.linalg.inv(block + np.diag(h * kd + h * h * kp))
-        r = _integrate(block, step_inverse, coupling, drive, kp, kd, h)
+        r = np.zeros((fine.t.size, self.active.size))
+        r[:, self.active] = _integrate(block, step_inverse, drive, kp, kd, h)
         if not np.all(np.isfinite(r)):
             return None
-        return fine.s[::SUBSTEPS], r[::SUBSTEPS]
+        return fine.t[::SUBSTEPS], fine.s[::SUBSTEPS], r[::SUBSTEPS]
 
 
 @njit(cache=True)
-def _integrate(mass, step_inverse, coupling, drive, kp, kd, h):
-    """Backward Euler of ``M_AA ë + K_d ė + K_p e = drive`` from rest (stable however stiff the
-    fitted inertia's smallest direction is; ``step_inverse = (M_AA + h K_d + h² K_p)⁻¹`` per
-    step); returns ``−coupling (drive − K_p e − K_d ė)`` at each step's start, inf from where
-    |e| passes DIVERGED. Loops, not ``@``: a few joints, and no BLAS to compile."""
+def _integrate(mass, step_inverse, drive, kp, kd, h):
+    """Backward Euler of ``M ë + K_d ė + K_p e = drive`` from rest (stable however stiff the
+    fitted inertia's smallest direction is; ``step_inverse = (M + h K_d + h² K_p)⁻¹`` per step);
+    returns ``−M ë = −(drive − K_p e − K_d ė)`` at each step's start, inf from where |e| passes
+    DIVERGED. Loops, not ``@``: a few joints, and no BLAS to compile."""
     n, active = drive.shape
-    rows = coupling.shape[1]
     e = np.zeros(active)
     rate = np.zeros(active)
-    force = np.zeros(active)
     rhs = np.zeros(active)
-    out = np.empty((n, rows))
+    out = np.empty((n, active))
     for i in range(n):
         for a in range(active):
-            force[a] = drive[i, a] - kp[a] * e[a] - kd[a] * rate[a]
-        for j in range(rows):
-            total = 0.0
-            for a in range(active):
-                total += coupling[i, j, a] * force[a]
-            out[i, j] = -total
+            out[i, a] = -(drive[i, a] - kp[a] * e[a] - kd[a] * rate[a])
         # (M + h K_d + h² K_p) ė⁺ = M ė + h (drive − K_p e)
         for a in range(active):
             total = h * (drive[i, a] - kp[a] * e[a])

@@ -24,9 +24,10 @@ on a 3 kg payload). Where the runs tell the closed loop
 arm's coupled inertia, all fitted from the measured torques and positions), the transient
 is predicted for the plan itself and kept as margin, with the largest error that
 prediction made on any earlier run near each s; elsewhere the margin is the largest
-residual any run measured near each s. Every plan is also averaged over ``smooth`` seconds
-in time (:func:`~topto.core.topp.smoothed`, checked against the rows), so that s̈ ramps instead of stepping and the
-servo's transients stay small. Viscous friction is bounded as in
+residual any run measured near each s. Where the runs measured a tracking error, each plan
+is also solved averaged over ``smooth`` seconds in time (:func:`~topto.core.topp.smoothed`,
+checked against the rows), so that s̈ ramps instead of stepping and the servo's transients
+stay small, and the faster of the two plans is kept. Viscous friction is bounded as in
 :class:`~topto.baselines.model.TorqueConstraints` (tangent at the planned ṡ, chord to the
 kinematic maximum). A speed-independent torque that alone exceeds a limit is reported at
 once (joint and s): no time law can follow that path.
@@ -42,11 +43,11 @@ from topto.core.checks import check_number
 from topto.core.constraints import LIMIT_MARGIN, KinematicConstraints, LinearRows
 from topto.core.errors import ConfigError, InfeasiblePath, LearningError
 from topto.core.problem import PhaseProblem
-from topto.core.topp import time_optimal
+from topto.core.topp import TIGHTENINGS, time_optimal
 from topto.core.trajectory import Trajectory
 from topto.robots.robot import path_torque_terms
 from topto.updates.base import Change, Run, Update, UpdateContext
-from topto.updates.closed_loop import ClosedLoop
+from topto.updates.closed_loop import ClosedLoop, tracking_error
 from topto.updates.torque_fit import COULOMB_SPEED, KNOTS, Samples, TorqueMap, hat_basis
 
 __all__ = ["TorqueMap", "TorqueMapConstraints", "TorqueMapUpdate", "PRIORS", "KNOTS", "hat_basis"]
@@ -55,8 +56,8 @@ __all__ = ["TorqueMap", "TorqueMapConstraints", "TorqueMapUpdate", "PRIORS", "KN
 PRIORS = ("none", "nominal")
 #: Half-width in s of the neighbourhood whose residuals set each point's margin [-].
 RESIDUAL_WINDOW = 0.02
-#: Half-width in s of the neighbourhood whose predicted transient sets each point's margin [-]:
-#: the prediction is for the plan itself, so only the samples between the margin points.
+#: Least half-width in s of the neighbourhood whose predicted transient sets each point's
+#: margin [-]: the prediction is for the plan itself, so only the samples next to the point.
 TRANSIENT_WINDOW = 1e-3
 #: Half-width in s of the neighbourhood whose misses of the closed loop's prediction on the runs
 #: set each point's margin [-] (what the loop misses is local: a Coulomb step at the start, 26% of
@@ -73,7 +74,7 @@ MARGIN_POINTS = 2001
 #: cosine, 12 knots leave 7.7% of the elbow's limit rms, 24 knots 0.6%, 40 knots 0.2%; but 40
 #: knots fitted to one run are so unsure of other speeds that the next plan is 2.3× the oracle's T).
 LOOP_KNOTS = 24
-#: Default time window every plan is averaged over [s] (a 25 Hz servo's transients after a
+#: Default time window a plan is also tried averaged over [s] (a 25 Hz servo's transients after a
 #: step of s̈ last ~40 ms; a 20 ms ramp cuts a 3 kg payload's wrist transient from 1.33 to
 #: 0.62 of its limit for +0.7% in T).
 SMOOTH = 0.02
@@ -161,8 +162,9 @@ class TorqueMapUpdate(Update):
         confidence: Standard deviations of the fit kept as margin [-].
         improve: After a clean run, plan again with what it measured while that is predicted
             faster by more than this fraction [-] (0: stop at the first clean run).
-        smooth: Window every plan is averaged over in time [s] (0: none), where the runs
-            measured a tracking error (a plant that tracks exactly has no transients to spare).
+        smooth: Window each plan is also tried averaged over in time [s] (0: none), the faster
+            plan kept, where the runs measured a tracking error (a plant that tracks exactly
+            has no transients to spare).
         transients: Predict the servo's transients from the fitted closed loop (False: keep the
             largest residual measured near each s, the update's earlier rule).
     """
@@ -243,7 +245,7 @@ class TorqueMapUpdate(Update):
         self._check_feasible(fit, samples, s)
         # Each window the plan may be averaged over, the fastest plan kept: smoothing costs about
         # its window in T, and pays only where the transients it removes were the margin.
-        windows = sorted({0.0, self.smooth}) if np.any(samples.error) else [0.0]
+        windows = sorted({0.0, self.smooth}) if tracking_error(samples, ctx.path) else [0.0]
         best, failure = None, None
         for window in windows:
             try:
@@ -274,7 +276,8 @@ class TorqueMapUpdate(Update):
             # with (the margins only grow).
             ref = _states_at(reference, s)
             here = fit.predict(s, ref[0], ref[1])[1]
-            # The newest run's own transients are in what it measured, not the next plan's.
+            # The first solve has no plan of its own yet (the newest run's transients are not
+            # the next plan's); its transients come in from the second.
             at_up, at_down = (np.zeros_like(std), np.zeros_like(std)) if constraints is None else \
                 self._transient_margins(loop, reference, s, measured, period)
             tolerance = 1e-3 * ctx.torque
@@ -288,13 +291,16 @@ class TorqueMapUpdate(Update):
                 reference=(s, ref[0]), margin_up=self.confidence * trial + up + trial_up,
                 margin_down=self.confidence * trial + down + trial_down, smooth=window)
             try:
-                # One solve while placing the margins (any excess of the average slows it all);
-                # the rows' final plan draws the bounds in where it is over instead.
-                reference = time_optimal(candidate, ctx.path, smooth=window, tightenings=1)
+                # A smoothed law: one solve while placing the margins (any excess of the average
+                # slows it all); the rows' final plan draws the bounds in where it is over instead.
+                reference = time_optimal(candidate, ctx.path, smooth=window,
+                                         tightenings=1 if window > 0 else TIGHTENINGS)
             except LearningError:
-                if constraints is None:
+                # Wider margins leave no motion: keep the last rows that did, unless they were
+                # solved before the plan's transients were in them (the first, with a loop).
+                if constraints is None or (loop is not None and not swing_up.any() and not swing_down.any()):
                     raise
-                break           # wider margins leave no motion: keep the last rows that did
+                break
             candidate.plan = reference
             constraints, std, plan = candidate, trial, reference
             swing_up, swing_down = trial_up, trial_down
@@ -306,19 +312,20 @@ class TorqueMapUpdate(Update):
     def _transient_margins(self, loop: ClosedLoop | None, trajectory: Trajectory, s: np.ndarray, measured,
                            period: float):
         """The servo's transient the closed loop predicts for ``trajectory`` on each side of the
-        map, largest within :data:`RESIDUAL_WINDOW` of each point ``s`` (the residuals measured,
-        ``measured``, where there is no loop or its prediction diverges), each ``(P, dof)`` [N·m]."""
+        map, the largest between each point ``s`` and its neighbours (:func:`_transient_window`);
+        with no loop none (the residuals measured are then in the misses), and the residuals
+        ``measured`` where its prediction diverges; each ``(P, dof)`` [N·m]."""
         if loop is None:
             return np.zeros_like(measured[0]), np.zeros_like(measured[1])
         predicted = loop.transients(trajectory, period)
         if predicted is None:
             return measured
-        at, r = predicted
-        return _window_extremes(at, r, s, TRANSIENT_WINDOW)
+        _, at, r = predicted
+        return _window_extremes(at, r, s, _transient_window(at, s))
 
     def _unexplained(self, loop: ClosedLoop, runs: Sequence[Run], s: np.ndarray, measured, period: float):
         """What the closed loop's prediction missed on every run so far, on each side, largest
-        within :data:`RESIDUAL_WINDOW` of each point ``s``, each ``(P, dof)`` [N·m]; the measured
+        within :data:`MISS_WINDOW` of each point ``s``, each ``(P, dof)`` [N·m]; the measured
         residuals if it diverges on one of them."""
         positions, misses = [], []
         for run in runs:
@@ -326,11 +333,13 @@ class TorqueMapUpdate(Update):
             predicted = loop.transients(run.trajectory, period)
             if predicted is None:
                 return measured
+            t, _, r = predicted
             ref = run.trajectory.at(m.t)
-            k = min(m.t.size, predicted[1].shape[0])
-            expected = loop.need.predict(ref.s[:k], ref.sd[:k], ref.sdd[:k], spread=False)[0] + predicted[1][:k]
-            positions.append(ref.s[:k])
-            misses.append(m.tau[:k] - expected)
+            # At the measured instants (a plant's samples may start late or have gaps).
+            transient = np.column_stack([np.interp(m.t, t, r[:, j]) for j in range(r.shape[1])])
+            expected = loop.need.predict(ref.s, ref.sd, ref.sdd, spread=False)[0] + transient
+            positions.append(ref.s)
+            misses.append(m.tau - expected)
         return _window_extremes(np.concatenate(positions), np.concatenate(misses), s, MISS_WINDOW)
 
     def _residual_margins(self, fit: TorqueMap, samples: Samples, s: np.ndarray):
@@ -358,6 +367,14 @@ class TorqueMapUpdate(Update):
                 f"the path cannot be followed: holding {ctx.path.joint_names[j]} still at s = {s[k]:.3g} takes "
                 f"{mean[k, j]:.4g} N·m (fitted to the runs, ±{std[k, j]:.2g}), over its limit "
                 f"{ctx.torque[j]:g} N·m, at any speed")
+
+
+def _transient_window(at: np.ndarray, s: np.ndarray) -> float:
+    """Half-width in s over which a predicted transient sets a margin point: at least
+    :data:`TRANSIENT_WINDOW`, and wide enough that every point ``s`` sees a sample ``at`` (where
+    the plan is fast its samples are further apart than the margin points)."""
+    gaps = np.diff(np.sort(at))
+    return max(TRANSIENT_WINDOW, 0.5 * float(gaps.max(initial=0.0)) * (1 + 1e-9), 0.5 * float(s[1] - s[0]))
 
 
 def _window_extremes(at: np.ndarray, values: np.ndarray, s: np.ndarray,
