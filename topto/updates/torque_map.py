@@ -62,7 +62,9 @@ TRANSIENT_WINDOW = 1e-3
 #: Half-width in s of the neighbourhood whose misses of the closed loop's prediction on the runs
 #: set each point's margin [-] (what the loop misses is local: a Coulomb step at the start, 26% of
 #: an elbow's limit for 4 ms, held over 0.02 in s cost 2% in T).
-MISS_WINDOW = 0.005
+MISS_WINDOW = 0.01
+#: ṡ² that stands for no speed cap [1/s²].
+X_CAP_SPEED = 1e12
 #: Fraction of each torque limit the rows always leave for motion [-].
 ROOM = 0.05
 #: Most solves spent placing the margins at the plan's own states.
@@ -90,12 +92,13 @@ class TorqueMapConstraints(KinematicConstraints):
         margin_up, margin_down: Margins below the upper and above the lower limit on the points
             ``reference[0]``, each ``(P, dof)`` [N·m].
         smooth: Window the time law on these rows is averaged over [s] (:meth:`time_law`).
+        speed_cap: Largest ṡ² on the points ``reference[0]``, ``(P,)`` [1/s²] (inf: none), or None.
     """
 
     name = "torque-map"
 
     def __init__(self, path, velocity, acceleration, *, torque, torque_map: TorqueMap, reference,
-                 margin_up, margin_down, smooth: float = 0.0):
+                 margin_up, margin_down, smooth: float = 0.0, speed_cap=None):
         super().__init__(path, velocity, acceleration)
         self.torque = np.asarray(torque, dtype=float)
         self.map = torque_map
@@ -104,6 +107,7 @@ class TorqueMapConstraints(KinematicConstraints):
         #: The time law the update planned on these rows (what the loop runs), if any.
         self.plan: Trajectory | None = None
         self.smooth = float(smooth)
+        self.speed_cap = None if speed_cap is None else np.asarray(speed_cap, dtype=float)
 
     def time_law(self, path) -> Trajectory:
         """The time law to run on these rows: the update's plan, or the continuous solve smoothed."""
@@ -149,9 +153,15 @@ class TorqueMapConstraints(KinematicConstraints):
         room = ROOM * self.torque
         upper, lower = np.maximum(upper, room), np.minimum(lower, -room)
         inf = np.full_like(a, np.inf)
-        return LinearRows(a=np.hstack([kinematic.a, a, a]), b=np.hstack([kinematic.b, b_up, b_down]),
+        rows = LinearRows(a=np.hstack([kinematic.a, a, a]), b=np.hstack([kinematic.b, b_up, b_down]),
                           lower=np.hstack([kinematic.lower, -inf, lower]),
                           upper=np.hstack([kinematic.upper, upper, inf]))
+        if self.speed_cap is None:
+            return rows
+        cap = np.interp(np.atleast_1d(np.asarray(s, dtype=float)), self.ref_s, self.speed_cap)[:, None]
+        return LinearRows(a=np.hstack([rows.a, np.zeros_like(cap)]), b=np.hstack([rows.b, np.ones_like(cap)]),
+                          lower=np.hstack([rows.lower, np.full_like(cap, -np.inf)]),
+                          upper=np.hstack([rows.upper, cap]))
 
 
 class TorqueMapUpdate(Update):
@@ -243,13 +253,14 @@ class TorqueMapUpdate(Update):
         period = float(np.median(np.diff(runs[-1].measurement.t)))
         up, down = measured if loop is None else self._unexplained(loop, runs, s, measured, period)
         self._check_feasible(fit, samples, s)
+        cap = _speed_cap(runs, ctx.torque, s)
         # Each window the plan may be averaged over, the fastest plan kept: smoothing costs about
         # its window in T, and pays only where the transients it removes were the margin.
         windows = sorted({0.0, self.smooth}) if tracking_error(samples, ctx.path) else [0.0]
         best, failure = None, None
         for window in windows:
             try:
-                result = self._margin_plan(fit, loop, newest.trajectory, s, (up, down), measured, period, window)
+                result = self._margin_plan(fit, loop, newest.trajectory, s, (up, down), measured, period, window, cap)
             except LearningError as exc:
                 failure = exc
                 continue
@@ -261,7 +272,8 @@ class TorqueMapUpdate(Update):
         return best
 
     def _margin_plan(self, fit: TorqueMap, loop: ClosedLoop | None, reference: Trajectory, s: np.ndarray,
-                     misses, measured, period: float, window: float) -> tuple[TorqueMapConstraints, Trajectory]:
+                     misses, measured, period: float, window: float,
+                     cap=None) -> tuple[TorqueMapConstraints, Trajectory]:
         """The rows and their plan averaged over ``window`` seconds, with margins placed at the
         plan's own states: ``confidence`` × σ of the fit, the predicted transient and ``misses``
         (what the prediction missed on the runs, or the measured residuals), each side."""
@@ -289,7 +301,7 @@ class TorqueMapUpdate(Update):
             candidate = TorqueMapConstraints(
                 ctx.path, ctx.velocity, ctx.acceleration, torque=ctx.torque, torque_map=fit,
                 reference=(s, ref[0]), margin_up=self.confidence * trial + up + trial_up,
-                margin_down=self.confidence * trial + down + trial_down, smooth=window)
+                margin_down=self.confidence * trial + down + trial_down, smooth=window, speed_cap=cap)
             try:
                 # A smoothed law: one solve while placing the margins (any excess of the average
                 # slows it all); the rows' final plan draws the bounds in where it is over instead.
@@ -367,6 +379,30 @@ class TorqueMapUpdate(Update):
                 f"the path cannot be followed: holding {ctx.path.joint_names[j]} still at s = {s[k]:.3g} takes "
                 f"{mean[k, j]:.4g} N·m (fitted to the runs, ±{std[k, j]:.2g}), over its limit "
                 f"{ctx.torque[j]:g} N·m, at any speed")
+
+
+def _speed_cap(runs: Sequence[Run], torque: np.ndarray, s: np.ndarray) -> np.ndarray | None:
+    """Largest ṡ² at the points ``s`` after the runs: within :data:`MISS_WINDOW` of every sample
+    over a limit in a run after the first, that sample's ṡ² divided by its worst |τ|/limit, the
+    speed that would bring an inertial excess back under; inf elsewhere; None if no such run.
+    The fit explained what such a run measured, but no later plan, an improvement after a
+    clean run included, may buy back that excess with speed there (cosine, 3 kg payload: seven
+    runs 1.3–4.7% over, each a little faster than the one before, on margins alone). The first
+    run is step 1's, planned without any fit."""
+    cap = np.full(s.size, X_CAP_SPEED)
+    found = False
+    for run in runs[1:]:
+        m = run.measurement
+        ratio = np.max(np.abs(m.tau) / torque, axis=1)
+        over = np.flatnonzero(ratio > 1.0)
+        if not over.size:
+            continue
+        found = True
+        ref = run.trajectory.at(m.t[over])
+        lo, hi = np.searchsorted(s, ref.s - MISS_WINDOW), np.searchsorted(s, ref.s + MISS_WINDOW, side="right")
+        for k in range(over.size):
+            cap[lo[k]:hi[k]] = np.minimum(cap[lo[k]:hi[k]], ref.sd[k] ** 2 / ratio[over[k]])
+    return cap if found else None
 
 
 def _transient_window(at: np.ndarray, s: np.ndarray) -> float:
