@@ -95,3 +95,28 @@ def test_bad_smoothing_options_are_one_line():
         TorqueMapUpdate(smooth=-0.1)
     with pytest.raises(ConfigError, match="transients must be true or false"):
         TorqueMapUpdate(transients="yes")
+
+
+def test_where_a_run_after_the_first_went_over_later_plans_are_capped_at_its_speed(robot, line_path):
+    """The cap: that sample's ṡ² over its excess, near it; nothing from the first run or a clean one."""
+    from topto.core.measurement import Measurement
+    from topto.updates.torque_map import MISS_WINDOW, _speed_cap
+
+    law = time_optimal(KinematicConstraints(line_path, robot.velocity, PAPER_ACCELERATION), line_path)
+    t = np.arange(0.0, law.duration, 1e-3)
+    ref = law.at(t)
+
+    class Run:
+        def __init__(self, tau):
+            self.trajectory, self.measurement = law, Measurement(t=t, q=ref.q, tau=tau)
+
+    tau = np.full((t.size, 6), 0.5) * PAPER_TORQUE
+    over = tau.copy()
+    k = t.size // 2
+    over[k, 2] = 1.2 * PAPER_TORQUE[2]
+    s = np.linspace(0.0, 1.0, 2001)
+    assert _speed_cap([Run(over), Run(tau)], PAPER_TORQUE, s) is None         # the first run is step 1's
+    cap = _speed_cap([Run(tau), Run(over)], PAPER_TORQUE, s)
+    near = np.abs(s - ref.s[k]) <= MISS_WINDOW
+    assert np.allclose(cap[near], ref.sd[k] ** 2 / 1.2)
+    assert np.all(cap[~near] > 1e11)
