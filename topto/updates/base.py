@@ -72,8 +72,17 @@ class Run:
 
 
 def clean_streak(runs: Sequence[Run]) -> int:
-    """Clean runs in a row at the end of ``runs`` (of one trajectory: a relearn breaks the streak)."""
-    return next((i for i, run in enumerate(reversed(runs)) if not run.clean), len(runs))
+    """Clean runs in a row at the end of ``runs``, of one trajectory: its first run and the
+    verifications after it. A relearn breaks the streak, and so does an improvement after a
+    clean run (a new trajectory whose first run starts a streak of its own)."""
+    count = 0
+    for run in reversed(runs):
+        if not run.clean:
+            break
+        count += 1
+        if not run.verification:
+            break
+    return count
 
 
 @dataclass(frozen=True, eq=False)

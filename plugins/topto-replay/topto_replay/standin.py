@@ -59,7 +59,9 @@ def answer_pending(run_dir: str, plant: str = "mujoco", mismatch: str = "default
                                limits["acceleration"], load_profile(mismatch))
         with registry.get("plant", plant).from_context(context) as sim:
             m = sim.execute(trajectory)
-        write_csv(log, [("t", m.t), ("tau", m.tau), ("q", m.q)], robot.joint_names)
+        # Every bit: the torque map's closed loop differentiates q twice, and 10 digits moved the
+        # loop's choices (which joints it models) and so its runs against the plant run directly.
+        write_csv(log, [("t", m.t), ("tau", m.tau), ("q", m.q)], robot.joint_names, fmt="%.17g")
         written.append(log)
     return written
 
