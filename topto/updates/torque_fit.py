@@ -147,17 +147,17 @@ class TorqueMap:
         return self
 
     # What the fit says --------------------------------------------------------
-    def predict(self, s, sd, sdd, spread: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    def predict(self, s, sd, sdd, spread: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Mean and standard deviation of the torques at states ``(s, ṡ, s̈)`` [N·m], each ``(K, dof)``
-        (the deviation None with ``spread=False``: the mean alone is far cheaper)."""
+        (the deviation NaN with ``spread=False``: the mean alone is far cheaper)."""
         s, sd, sdd = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (s, sd, sdd))
         dq = self.path.dq(s)
         mean = self._prior_mean(s, sd, sdd)
-        std = np.empty_like(mean) if spread else None
+        std = np.full_like(mean, np.nan)
         for j in range(self.limit.size):
             X = self._design(s, sd, sdd, j, dq)
             mean[:, j] += np.einsum("ki,i->k", X, self.theta[j])
-            if std is not None:
+            if spread:
                 # Two operands at a time (a three-operand einsum loops over all of n·i·j at once, 10× slower).
                 spread_j = np.einsum("ni,ni->n", np.einsum("ni,ij->nj", X, self.cov[j]), X)
                 std[:, j] = np.sqrt(np.maximum(spread_j, 0.0))
