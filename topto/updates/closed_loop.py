@@ -122,7 +122,7 @@ class ClosedLoop:
         # The drive T − F fitted to what the error measured, M ë + K_d ė + K_p e, not as the
         # difference of two fits: each absorbs some of the other's step responses, and their
         # difference at a step of s̈ came out 7× too small (line, payload, run 1).
-        m = np.einsum("kn,ijn->kij", hat_basis(samples.s, mass_knots), mass)        # every row j, active columns
+        m = np.einsum("kn,ijn->kij", basis, mass)        # every row j, active columns
         drive = (np.einsum("kja,ka->kj", m, samples.error_accel[:, active])
                  + kp * samples.error + kd * samples.error_rate)
         loop.drive = TorqueMap(path, limit, None, knots).fit(

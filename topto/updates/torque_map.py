@@ -399,7 +399,7 @@ def _speed_cap(runs: Sequence[Run], torque: np.ndarray, s: np.ndarray) -> np.nda
             continue
         found = True
         ref = run.trajectory.at(m.t[over])
-        lo, hi = np.searchsorted(s, ref.s - MISS_WINDOW), np.searchsorted(s, ref.s + MISS_WINDOW, side="right")
+        lo, hi = _windows(s, ref.s, MISS_WINDOW)      # the margin points within reach of each sample
         for k in range(over.size):
             cap[lo[k]:hi[k]] = np.minimum(cap[lo[k]:hi[k]], ref.sd[k] ** 2 / ratio[over[k]])
     return cap if found else None
