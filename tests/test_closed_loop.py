@@ -20,8 +20,9 @@ PAPER_TORQUE = np.array([104.0, 103.0, 35.0, 8.0, 6.5, 6.5])
 class _Run:
     """What the fits read of a run: its trajectory and what the plant measured."""
 
-    def __init__(self, plant, trajectory):
+    def __init__(self, plant, trajectory, verification=False):
         self.trajectory, self.measurement = trajectory, plant.execute(trajectory)
+        self.verification = verification
 
 
 @pytest.fixture(scope="module")
@@ -97,26 +98,48 @@ def test_bad_smoothing_options_are_one_line():
         TorqueMapUpdate(transients="yes")
 
 
-def test_where_a_run_after_the_first_went_over_later_plans_are_capped_at_its_speed(robot, line_path):
-    """The cap: that sample's ṡ² over its excess, near it; nothing from the first run or a clean one."""
-    from topto.core.measurement import Measurement
-    from topto.updates.torque_map import MISS_WINDOW, _speed_cap
+def test_the_fitted_inertia_is_symmetric_and_near_the_arms_own(robot, cosine_path, payload):
+    """One run: every joint's error follows the same steps of s̈, so each row alone mixes up its
+    entries; fitted over all rows, symmetric and tied to the map's a = M q′, they come near the
+    plant's inertia (its perturbed model's, rotor included)."""
+    import pinocchio
 
-    law = time_optimal(KinematicConstraints(line_path, robot.velocity, PAPER_ACCELERATION), line_path)
-    t = np.arange(0.0, law.duration, 1e-3)
-    ref = law.at(t)
+    plant, _, run = payload
+    loop = ClosedLoop.fit(Samples.of([run]), cosine_path, PAPER_TORQUE, knots=LOOP_KNOTS)
+    assert loop is not None and loop.active[2:5].all()
+    model = plant.true_dynamics()["model"]
+    data = model.createData()
+    idx = np.flatnonzero(loop.active)
+    for s in (0.25, 0.5, 0.75):
+        fitted = loop.mass(np.array([s]))[0]
+        true = pinocchio.crba(model, data, cosine_path.q(np.array([s]))[0])
+        true = 0.5 * (true + true.T)[np.ix_(idx, idx)]
+        assert np.allclose(fitted, fitted.T)
+        scale = np.sqrt(np.outer(np.diag(true), np.diag(true)))
+        error = np.abs(fitted - true) / scale
+        assert error.max() < 0.5, (s, np.round(error, 2))
 
-    class Run:
-        def __init__(self, tau):
-            self.trajectory, self.measurement = law, Measurement(t=t, q=ref.q, tau=tau)
 
-    tau = np.full((t.size, 6), 0.5) * PAPER_TORQUE
-    over = tau.copy()
-    k = t.size // 2
-    over[k, 2] = 1.2 * PAPER_TORQUE[2]
-    s = np.linspace(0.0, 1.0, 2001)
-    assert _speed_cap([Run(over), Run(tau)], PAPER_TORQUE, s) is None         # the first run is step 1's
-    cap = _speed_cap([Run(tau), Run(over)], PAPER_TORQUE, s)
-    near = np.abs(s - ref.s[k]) <= MISS_WINDOW
-    assert np.allclose(cap[near], ref.sd[k] ** 2 / 1.2)
-    assert np.all(cap[~near] > 1e11)
+def test_each_plan_keeps_what_the_loop_missed_on_the_last_plan_before_it_ran(robot, cosine_path, payload):
+    """The loop fitted before a plan predicted its torques; what its runs (verifications included)
+    measured otherwise is kept as margin for the next plan. Nothing before a second plan has run."""
+    from topto.updates.base import UpdateContext
+    from topto.updates.torque_map import MARGIN_POINTS
+
+    plant, _, run = payload
+    update = TorqueMapUpdate()
+    update.prepare(UpdateContext(robot, cosine_path, robot.velocity, PAPER_ACCELERATION, PAPER_TORQUE))
+    slower = Trajectory_scaled(run.trajectory, 0.7)
+    runs = [run, _Run(plant, slower), _Run(plant, slower, verification=True)]
+    s = np.linspace(0.0, 1.0, MARGIN_POINTS)
+    nothing = (np.zeros((s.size, 6)), np.zeros((s.size, 6)))
+    period = plant.control_period
+    first = update._missed_ahead(runs[:1], s, nothing, period)
+    assert not first[0].any() and not first[1].any()
+    before = update._loop(runs[:1])
+    for newest in (runs[:2], runs):
+        up, down = update._missed_ahead(newest, s, nothing, period)
+        expected = update._unexplained(before, newest[1:], s, nothing, period)
+        assert np.array_equal(up, expected[0]) and np.array_equal(down, expected[1])
+    # What the one-run loop missed at 0.7 of its speed: a few percent of the elbow's limit.
+    assert 0.005 < max(up[:, 2].max(), down[:, 2].max()) / PAPER_TORQUE[2] < 0.3

@@ -97,15 +97,16 @@ def test_with_the_nominal_prior_a_plant_equal_to_the_model_is_its_model(robot, l
 @pytest.mark.parametrize("prior", ["nominal", "none"])
 def test_the_loop_converges_under_an_unmodelled_payload(tmp_path, prior):
     """MuJoCo, closed loop, 3 kg payload on the line: transition marking ran 300 runs without
-    converging; the torque map is violation-free within 5 runs and never 8% over a limit after run 1."""
+    converging; the torque map is violation-free within 4 runs, never 5% over a limit after the first
+    (issue 16's bar) and no run over a limit is worse than the run before."""
     result = plan(PlanConfig(path="line", plant="mujoco", mismatch="payload", update="torque-map",
                              update_options={"prior": prior}, max_interactions=8, out=str(tmp_path)))
     records = result.summary["interactions"]
     assert result.summary["final"]["status"] == "violation-free"
-    assert len(records) <= 5, [r["T"] for r in records]
+    assert len(records) <= 4, [r["T"] for r in records]
     worst = [max(r["max_torque_ratio"]) for r in records]
-    # Issue 16's bar is 1.05 after the first run; the second refit on this case measures 1.071 (not met).
-    assert max(worst[2:] or [0]) <= 1.08, worst
+    assert max(worst[1:]) <= 1.05, worst
+    assert all(b <= max(a, 1.0) for a, b in zip(worst, worst[1:])), worst
     # The final trajectory is the continuous solve on the learnt rows (not on the grid's columns).
     final = result.interactions[-1].trajectory
     assert final.s.size != result.problem.grid.n

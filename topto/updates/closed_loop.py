@@ -28,7 +28,7 @@ import numpy as np
 
 from topto.core.jit import njit
 from topto.core.trajectory import Trajectory
-from topto.updates.torque_fit import KNOTS, Samples, TorqueMap, hat_basis
+from topto.updates.torque_fit import CORRELATED_SAMPLES, KNOTS, Samples, TorqueMap, hat_basis
 
 __all__ = ["ClosedLoop", "MASS_KNOTS", "SUBSTEPS", "tracking_error"]
 
@@ -49,6 +49,11 @@ MASS_FLOOR = 1e-3
 MASS_SCALE = 1e-9
 #: A joint's gains count as measured where each is this many standard deviations of its fit [-].
 CLEAR = 5.0
+#: How closely the fitted inertia keeps ``M(s) q′(s)`` to the map's ``a(s)``, × each row's largest
+#: ``a`` [-] (1%: the tie overrides what the transients say, the wrist's row 1.8× off; 5% keeps both).
+MASS_TIE = 0.05
+#: Points along s where the tie to ``a(s)`` is held.
+TIE_POINTS = 21
 
 
 def tracking_error(samples: Samples, path) -> bool:
@@ -118,6 +123,7 @@ class ClosedLoop:
 
         need = TorqueMap(path, limit, nominal, knots).fit(samples, extra=inertia)
         mass = np.array(need.extra_theta).reshape(limit.size, columns_of.size, mass_knots)
+        mass[active] = _symmetric_mass(samples, need, path, active, mass_knots)
         loop = cls(need, feedforward, mass, active, kp, kd, mass_knots)
         # The drive T − F fitted to what the error measured, M ë + K_d ė + K_p e, not as the
         # difference of two fits: each absorbs some of the other's step responses, and their
@@ -169,6 +175,59 @@ class ClosedLoop:
         if not np.all(np.isfinite(r)):
             return None
         return fine.t[::SUBSTEPS], fine.s[::SUBSTEPS], r[::SUBSTEPS]
+
+
+def _symmetric_mass(samples: Samples, need: TorqueMap, path, active, mass_knots: int) -> np.ndarray:
+    """The active joints' inertia ``M(s)`` fitted over all their rows at once, symmetric, and
+    tied to the map's inertia term, ``(active, active, mass_knots)`` [kg·m²].
+
+    Each row alone cannot tell its entries apart: every joint's error is driven by the same
+    steps of s̈, so the columns ``ë_k`` move together (one run of the payload's cosine: the
+    elbow's own inertia 0.79 against 1.32, its coupling to the shoulder 1.45 against 0.85, a
+    cross term of 0.9 where the arm has none). Two facts of rigid arms pin them down:
+    ``M = Mᵀ`` (half the unknowns, each seen from two rows) and ``a(s) = M(s) q′(s)``, the map's
+    coefficient of s̈ (``q̈ = q′ s̈ + q″ ṡ²``), held to :data:`MASS_TIE` of each row's largest
+    ``a`` (the joints outside the loop add their share of it). With both, the entries come
+    within 14–39% of the plant's (largest error, any entry, along the path).
+    """
+    idx = np.flatnonzero(active)
+    n = idx.size
+    pairs = [(i, k) for i in range(n) for k in range(i, n)]
+    slot = np.zeros((n, n), dtype=np.int64)
+    for p, (i, k) in enumerate(pairs):
+        slot[i, k] = slot[k, i] = p
+    unknowns = len(pairs) * mass_knots
+
+    def row_design(basis: np.ndarray, columns: np.ndarray, i: int) -> np.ndarray:
+        # Row i's equation Σ_k M_ik(s) · columns_k on the symmetric unknowns.
+        X = np.zeros((basis.shape[0], unknowns))
+        for k in range(n):
+            p = slot[i, k]
+            X[:, p * mass_knots:(p + 1) * mass_knots] += basis * columns[:, k:k + 1]
+        return X
+
+    basis = hat_basis(samples.s, mass_knots)
+    residual = samples.tau - need.predict(samples.s, samples.sd, samples.sdd, spread=False)[0]
+    at = np.linspace(0.0, 1.0, TIE_POINTS)
+    a, dq, tie_basis = need.terms(at)["a"], path.dq(at)[:, idx], hat_basis(at, mass_knots)
+    gram, moment = np.zeros((unknowns, unknowns)), np.zeros(unknowns)
+    for i, j in enumerate(idx):
+        # τ_j − T_j = −Σ_k M_jk ë_k, weighted by the row's noise (counted as the map counts it).
+        weight = 1.0 / (need.noise[j] ** 2 * CORRELATED_SAMPLES)
+        X = row_design(basis, -samples.error_accel[:, idx], i)
+        gram += weight * np.einsum("ki,kj->ij", X, X)
+        moment += weight * np.einsum("ki,k->i", X, residual[:, j])
+        X = row_design(tie_basis, dq, i)
+        weight = 1.0 / (MASS_TIE * max(float(np.max(np.abs(a[:, j]))), MASS_SCALE)) ** 2
+        gram += weight * np.einsum("ki,kj->ij", X, X)
+        moment += weight * np.einsum("ki,k->i", X, a[:, j])
+    # A weak prior: inertias as large as the largest the map's a(s) implies, ×10.
+    size = 10.0 * max(float(np.max(np.abs(a[:, idx]))), MASS_SCALE)
+    theta = np.linalg.solve(gram + np.eye(unknowns) / size ** 2, moment)
+    out = np.zeros((n, n, mass_knots))
+    for p, (i, k) in enumerate(pairs):
+        out[i, k] = out[k, i] = theta[p * mass_knots:(p + 1) * mass_knots]
+    return out
 
 
 @njit(cache=True)

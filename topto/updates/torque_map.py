@@ -63,8 +63,11 @@ TRANSIENT_WINDOW = 1e-3
 #: set each point's margin [-] (what the loop misses is local: a Coulomb step at the start, 26% of
 #: an elbow's limit for 4 ms, held over 0.02 in s cost 2% in T).
 MISS_WINDOW = 0.01
-#: ṡ² that stands for no speed cap [1/s²].
-X_CAP_SPEED = 1e12
+#: Fraction of a predicted transient added to it as margin [-]: the inertia a few runs fit is off
+#: by 14–39% of its entries (cosine, 3 kg payload, two runs), and the next plan takes the whole
+#: margin it is given (0: three payload cases 1.5–5% over on the second and third plan; 0.15: 1–3%
+#: over; 0.3: at most the first fitted plan over, by at most 4%, each run after it better).
+TRANSIENT_DOUBT = 0.3
 #: Fraction of each torque limit the rows always leave for motion [-].
 ROOM = 0.05
 #: Most solves spent placing the margins at the plan's own states.
@@ -92,13 +95,12 @@ class TorqueMapConstraints(KinematicConstraints):
         margin_up, margin_down: Margins below the upper and above the lower limit on the points
             ``reference[0]``, each ``(P, dof)`` [N·m].
         smooth: Window the time law on these rows is averaged over [s] (:meth:`time_law`).
-        speed_cap: Largest ṡ² on the points ``reference[0]``, ``(P,)`` [1/s²] (inf: none), or None.
     """
 
     name = "torque-map"
 
     def __init__(self, path, velocity, acceleration, *, torque, torque_map: TorqueMap, reference,
-                 margin_up, margin_down, smooth: float = 0.0, speed_cap=None):
+                 margin_up, margin_down, smooth: float = 0.0):
         super().__init__(path, velocity, acceleration)
         self.torque = np.asarray(torque, dtype=float)
         self.map = torque_map
@@ -107,7 +109,6 @@ class TorqueMapConstraints(KinematicConstraints):
         #: The time law the update planned on these rows (what the loop runs), if any.
         self.plan: Trajectory | None = None
         self.smooth = float(smooth)
-        self.speed_cap = None if speed_cap is None else np.asarray(speed_cap, dtype=float)
 
     def time_law(self, path) -> Trajectory:
         """The time law to run on these rows: the update's plan, or the continuous solve smoothed."""
@@ -153,15 +154,9 @@ class TorqueMapConstraints(KinematicConstraints):
         room = ROOM * self.torque
         upper, lower = np.maximum(upper, room), np.minimum(lower, -room)
         inf = np.full_like(a, np.inf)
-        rows = LinearRows(a=np.hstack([kinematic.a, a, a]), b=np.hstack([kinematic.b, b_up, b_down]),
+        return LinearRows(a=np.hstack([kinematic.a, a, a]), b=np.hstack([kinematic.b, b_up, b_down]),
                           lower=np.hstack([kinematic.lower, -inf, lower]),
                           upper=np.hstack([kinematic.upper, upper, inf]))
-        if self.speed_cap is None:
-            return rows
-        cap = np.interp(np.atleast_1d(np.asarray(s, dtype=float)), self.ref_s, self.speed_cap)[:, None]
-        return LinearRows(a=np.hstack([rows.a, np.zeros_like(cap)]), b=np.hstack([rows.b, np.ones_like(cap)]),
-                          lower=np.hstack([rows.lower, np.full_like(cap, -np.inf)]),
-                          upper=np.hstack([rows.upper, cap]))
 
 
 class TorqueMapUpdate(Update):
@@ -244,7 +239,7 @@ class TorqueMapUpdate(Update):
                                 f"stopped at its start), so there is nothing to fit")
         samples = Samples.of(runs)
         nominal = self._nominal()
-        loop = ClosedLoop.fit(samples, ctx.path, ctx.torque, nominal, knots=LOOP_KNOTS) if self.transients else None
+        loop = self._loop(runs, samples)
         fit = loop.need if loop is not None else TorqueMap(ctx.path, ctx.torque, nominal).fit(samples)
         s = np.linspace(0.0, 1.0, MARGIN_POINTS)
         newest = history[-1]
@@ -252,15 +247,17 @@ class TorqueMapUpdate(Update):
         # The runs' control period: the closed loop's prediction samples as they did.
         period = float(np.median(np.diff(runs[-1].measurement.t)))
         up, down = measured if loop is None else self._unexplained(loop, runs, s, measured, period)
+        if loop is not None:
+            ahead = self._missed_ahead(runs, s, measured, period)
+            up, down = np.maximum(up, ahead[0]), np.maximum(down, ahead[1])
         self._check_feasible(fit, samples, s)
-        cap = _speed_cap(runs, ctx.torque, s)
         # Each window the plan may be averaged over, the fastest plan kept: smoothing costs about
         # its window in T, and pays only where the transients it removes were the margin.
         windows = sorted({0.0, self.smooth}) if tracking_error(samples, ctx.path) else [0.0]
         best, failure = None, None
         for window in windows:
             try:
-                result = self._margin_plan(fit, loop, newest.trajectory, s, (up, down), measured, period, window, cap)
+                result = self._margin_plan(fit, loop, newest.trajectory, s, (up, down), measured, period, window)
             except LearningError as exc:
                 failure = exc
                 continue
@@ -272,8 +269,7 @@ class TorqueMapUpdate(Update):
         return best
 
     def _margin_plan(self, fit: TorqueMap, loop: ClosedLoop | None, reference: Trajectory, s: np.ndarray,
-                     misses, measured, period: float, window: float,
-                     cap=None) -> tuple[TorqueMapConstraints, Trajectory]:
+                     misses, measured, period: float, window: float) -> tuple[TorqueMapConstraints, Trajectory]:
         """The rows and their plan averaged over ``window`` seconds, with margins placed at the
         plan's own states: ``confidence`` × σ of the fit, the predicted transient and ``misses``
         (what the prediction missed on the runs, or the measured residuals), each side."""
@@ -301,7 +297,7 @@ class TorqueMapUpdate(Update):
             candidate = TorqueMapConstraints(
                 ctx.path, ctx.velocity, ctx.acceleration, torque=ctx.torque, torque_map=fit,
                 reference=(s, ref[0]), margin_up=self.confidence * trial + up + trial_up,
-                margin_down=self.confidence * trial + down + trial_down, smooth=window, speed_cap=cap)
+                margin_down=self.confidence * trial + down + trial_down, smooth=window)
             try:
                 # A smoothed law: one solve while placing the margins (any excess of the average
                 # slows it all); the rows' final plan draws the bounds in where it is over instead.
@@ -333,7 +329,35 @@ class TorqueMapUpdate(Update):
         if predicted is None:
             return measured
         _, at, r = predicted
-        return _window_extremes(at, r, s, _transient_window(at, s))
+        up, down = _window_extremes(at, r, s, _transient_window(at, s))
+        return up * (1.0 + TRANSIENT_DOUBT), down * (1.0 + TRANSIENT_DOUBT)
+
+    def _loop(self, runs: Sequence[Run], samples: Samples | None = None) -> ClosedLoop | None:
+        """The closed loop fitted to ``runs`` (None without ``transients`` or where the runs cannot tell it)."""
+        if not self.transients:
+            return None
+        ctx = self._ctx()
+        return ClosedLoop.fit(samples if samples is not None else Samples.of(runs), ctx.path, ctx.torque,
+                              self._nominal(), knots=LOOP_KNOTS)
+
+    def _missed_ahead(self, runs: Sequence[Run], s: np.ndarray, measured, period: float):
+        """What the closed loop missed on the newest plan *before* it ran, each side, largest within
+        :data:`MISS_WINDOW` of each point ``s``, each ``(P, dof)`` [N·m]: the loop fitted to the runs
+        before that plan predicted its torques and transients, and the runs of it (its
+        verifications included) measured otherwise. A fit explains the runs it was fitted to
+        better than the next plan (cosine, 3 kg payload: the wrist's transient predicted 0.34 of
+        its limit, measured 0.39), so each plan also keeps the last such miss; zero before the
+        second plan has run."""
+        zero = (np.zeros_like(measured[0]), np.zeros_like(measured[1]))
+        first = len(runs) - 1
+        while first > 0 and runs[first].verification:
+            first -= 1
+        if first < 1:
+            return zero
+        before = self._loop(runs[:first])
+        if before is None:
+            return zero
+        return self._unexplained(before, runs[first:], s, measured, period)
 
     def _unexplained(self, loop: ClosedLoop, runs: Sequence[Run], s: np.ndarray, measured, period: float):
         """What the closed loop's prediction missed on every run so far, on each side, largest
@@ -379,30 +403,6 @@ class TorqueMapUpdate(Update):
                 f"the path cannot be followed: holding {ctx.path.joint_names[j]} still at s = {s[k]:.3g} takes "
                 f"{mean[k, j]:.4g} N·m (fitted to the runs, ±{std[k, j]:.2g}), over its limit "
                 f"{ctx.torque[j]:g} N·m, at any speed")
-
-
-def _speed_cap(runs: Sequence[Run], torque: np.ndarray, s: np.ndarray) -> np.ndarray | None:
-    """Largest ṡ² at the points ``s`` after the runs: within :data:`MISS_WINDOW` of every sample
-    over a limit in a run after the first, that sample's ṡ² divided by its worst |τ|/limit, the
-    speed that would bring an inertial excess back under; inf elsewhere; None if no such run.
-    The fit explained what such a run measured, but no later plan, an improvement after a
-    clean run included, may buy back that excess with speed there (cosine, 3 kg payload: seven
-    runs 1.3–4.7% over, each a little faster than the one before, on margins alone). The first
-    run is step 1's, planned without any fit."""
-    cap = np.full(s.size, X_CAP_SPEED)
-    found = False
-    for run in runs[1:]:
-        m = run.measurement
-        ratio = np.max(np.abs(m.tau) / torque, axis=1)
-        over = np.flatnonzero(ratio > 1.0)
-        if not over.size:
-            continue
-        found = True
-        ref = run.trajectory.at(m.t[over])
-        lo, hi = _windows(s, ref.s, MISS_WINDOW)      # the margin points within reach of each sample
-        for k in range(over.size):
-            cap[lo[k]:hi[k]] = np.minimum(cap[lo[k]:hi[k]], ref.sd[k] ** 2 / ratio[over[k]])
-    return cap if found else None
 
 
 def _transient_window(at: np.ndarray, s: np.ndarray) -> float:
