@@ -51,14 +51,12 @@ def test_plan_waits_for_each_log_and_resume_goes_on_to_a_violation_free_run(tmp_
     direct = topto("plan", "--plant", "mujoco", "--path", "line", "--learner", "dp",
                    "--out", str(tmp_path / "direct"), "--json")
     reference = json.loads(direct.stdout)["interactions"]
-    # The stand-in's torques.csv holds every bit (%.17g). The first two runs are the direct loop's
-    # to the 8th digit; from the third the torque map's closed loop (batched LAPACK in a fresh
-    # process per resume) has moved its plan by 0.1% of T, the run count by one and the final T
-    # by 0.4% (a reproducibility defect across processes, not yet mended).
+    # The stand-in's torques.csv holds every bit (%.17g) and draws run k's noise as the direct
+    # plant draws it for its k-th run: the same runs, to the 8th digit.
     T, T_direct = [r["T"] for r in runs], [r["T"] for r in reference]
-    assert T[:2] == pytest.approx(T_direct[:2], rel=1e-8), (T, T_direct)
-    assert abs(len(T) - len(T_direct)) <= 1 and T[-1] == pytest.approx(T_direct[-1], rel=1e-2), (T, T_direct)
-    assert runs[0]["max_torque_ratio"] == pytest.approx(reference[0]["max_torque_ratio"], abs=1e-8)
+    assert T == pytest.approx(T_direct, rel=1e-8), (T, T_direct)
+    for mine, theirs in zip(runs, reference, strict=True):
+        assert mine["max_torque_ratio"] == pytest.approx(theirs["max_torque_ratio"], abs=1e-8)
 
 
 def test_a_resume_with_a_different_trajectory_is_refused(tmp_path):

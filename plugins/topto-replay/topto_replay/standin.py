@@ -55,9 +55,11 @@ def answer_pending(run_dir: str, plant: str = "mujoco", mismatch: str = "default
         if csv_text(trajectory_columns(trajectory.sample(config.control_period)), robot.joint_names) != sent:
             raise ConfigError(f"{folder}: timelaw.csv does not give trajectory.csv (edited by hand?)")
         k = int(os.path.basename(folder).split("-")[1])
-        context = PlantContext(robot, config.control_period, seed + k, limits["torque"], limits["velocity"],
+        context = PlantContext(robot, config.control_period, seed, limits["torque"], limits["velocity"],
                                limits["acceleration"], load_profile(mismatch))
         with registry.get("plant", plant).from_context(context) as sim:
+            # Run k's noise stream, as the plant run directly draws it for its k-th execution.
+            sim.continue_after(k)
             m = sim.execute(trajectory)
         # Every bit: the torque map's closed loop differentiates q twice, and 10 digits moved the
         # loop's choices (which joints it models) and so its runs against the plant run directly.
