@@ -4,10 +4,10 @@ marking and the paper's method, against the verified oracle.
 For each path × mismatch × seed it plans ``oracle-verified`` once (the continuous optimum on the
 plant's own dynamics, its torque limits derated until its run on the plant is clean), then runs
 ``topto plan`` (Python API, MuJoCo closed loop by default) with each method and prints one row:
-the runs made, how it ended, the worst peak |τ|/τmax of the first run and of every run after it,
-the runs whose worst joint was over its limit and worse than the run before, T of the final run
-and ``T_final / T_oracle-verified``. Every figure comes from the runs' measurements. The last
-lines check the bar of the torque map (both priors) over every case.
+the runs made, the run that was first clean, how it ended, the worst peak |τ|/τmax of the first
+run and of every run after it, the runs whose worst joint was over its limit and worse than the
+run before, T of the final run and ``T_final / T_oracle-verified``. Every figure comes from the
+runs' measurements. The last lines check the bar of the torque map (both priors) over every case.
 
     python benchmarks/bench_torque_map.py [--paths line,cosine,examples/paths/topto6_pick_place.csv]
         [--mismatches default,mild,friction,payload] [--seeds 0,1,2] [--plant mujoco]
@@ -66,9 +66,12 @@ def case(path, mismatch, seed, plant, method, cap, t_oracle) -> dict:
     peaks = [max(r["max_torque_ratio"]) for r in runs]
     worse = sum(1 for a, b in zip(peaks, peaks[1:], strict=False) if b > 1.0 and b > a)
     clean = summary["final"].get("status") == "violation-free"
+    # Runs until the first clean one (the bar's "runs to violation-free"); the runs after it are
+    # the improvements a clean run allows, counted in ``runs``.
+    first_clean = next((i + 1 for i, r in enumerate(runs) if r["violations"] == 0), None)
     t_final = runs[-1]["T"] if runs else None
     return {"path": os.path.basename(path), "mismatch": mismatch, "seed": seed, "update": label,
-            "runs": len(runs), "status": summary["final"].get("status"),
+            "runs": len(runs), "to_clean": first_clean, "status": summary["final"].get("status"),
             "peak_first": peaks[0] if peaks else None,
             "peak_after": max(peaks[1:]) if len(peaks) > 1 else None, "worse_runs": worse,
             "T_first": runs[0]["T"] if runs else None, "T_final": t_final,
@@ -95,7 +98,7 @@ def main() -> None:
     combos = [(p, m, int(s)) for p in args.paths.split(",") for m in args.mismatches.split(",")
               for s in args.seeds.split(",")]
     print(f"plant {args.plant}, cap {args.max_interactions} runs, {len(combos)} cases × {len(chosen)} methods")
-    print(f"{'path':22s} {'mismatch':9s} {'seed':>4s} {'method':19s} {'runs':>4s} {'status':16s} "
+    print(f"{'path':22s} {'mismatch':9s} {'seed':>4s} {'method':19s} {'runs':>4s} {'clean':>5s} {'status':16s} "
           f"{'peak 0':>7s} {'after':>7s} {'worse':>5s} {'T first':>8s} {'T final':>8s} {'T/T_ov':>7s}")
     rows = []
     with ProcessPoolExecutor(args.workers) as pool:
@@ -107,7 +110,8 @@ def main() -> None:
             row = job.result()
             row["T_oracle_verified"] = oracles[(p, m, s)]
             rows.append(row)
-            print(f"{row['path'][:22]:22s} {m:9s} {s:4d} {meth[0]:19s} {row['runs']:4d} {row['status'] or '-':16s} "
+            print(f"{row['path'][:22]:22s} {m:9s} {s:4d} {meth[0]:19s} {row['runs']:4d} "
+                  f"{_f(row['to_clean'], 'd'):>5s} {row['status'] or '-':16s} "
                   f"{_f(row['peak_first']):>7s} {_f(row['peak_after']):>7s} {row['worse_runs']:5d} "
                   f"{_f(row['T_first'], '.4f'):>8s} {_f(row['T_final'], '.4f'):>8s} "
                   f"{_f(row['T_over_oracle'], '.4f'):>7s}", flush=True)
@@ -117,10 +121,13 @@ def main() -> None:
             continue
         clean = [r for r in mine if r["status"] == "violation-free"]
         runs = [r["runs"] for r in mine]
+        to_clean = [r["to_clean"] for r in clean]
         after = [r["peak_after"] for r in mine if r["peak_after"] is not None]
         ratio = [r["T_over_oracle"] for r in clean if r["T_over_oracle"] is not None]
-        print(f"{label}: violation-free {len(clean)}/{len(mine)}; runs max {max(runs)} median "
-              f"{statistics.median(runs):g} (bar ≤ {BAR['runs']}, median ≤ {BAR['median_runs']}); "
+        print(f"{label}: violation-free {len(clean)}/{len(mine)}; runs to violation-free max "
+              f"{max(to_clean, default=0)} median {statistics.median(to_clean) if to_clean else 0:g} "
+              f"(bar ≤ {BAR['runs']}, median ≤ {BAR['median_runs']}), with the improvements after it max "
+              f"{max(runs)} median {statistics.median(runs):g}; "
               f"worst peak after run 0 {_f(max(after) if after else None)} (bar ≤ {BAR['peak_after']}); "
               f"runs worse than the one before {sum(r['worse_runs'] for r in mine)} (bar 0); "
               f"T/T_oracle-verified max {_f(max(ratio) if ratio else None, '.4f')} median "
