@@ -68,7 +68,7 @@ def case(path, mismatch, seed, plant, method, cap, t_oracle) -> dict:
     clean = summary["final"].get("status") == "violation-free"
     # Runs until the first clean one (the bar's "runs to violation-free"); the runs after it are
     # the improvements a clean run allows, counted in ``runs``.
-    first_clean = next((i + 1 for i, r in enumerate(runs) if r["violations"] == 0), None)
+    first_clean = next((i + 1 for i, r in enumerate(runs) if r["violations"] == 0 and not r.get("fault")), None)
     t_final = runs[-1]["T"] if runs else None
     return {"path": os.path.basename(path), "mismatch": mismatch, "seed": seed, "update": label,
             "runs": len(runs), "to_clean": first_clean, "status": summary["final"].get("status"),
@@ -125,7 +125,8 @@ def main() -> None:
         after = [r["peak_after"] for r in mine if r["peak_after"] is not None]
         ratio = [r["T_over_oracle"] for r in clean if r["T_over_oracle"] is not None]
         print(f"{label}: violation-free {len(clean)}/{len(mine)}; runs to violation-free max "
-              f"{max(to_clean, default=0)} median {statistics.median(to_clean) if to_clean else 0:g} "
+              f"{max(to_clean) if to_clean else '-'} median "
+              f"{format(statistics.median(to_clean), 'g') if to_clean else '-'} "
               f"(bar ≤ {BAR['runs']}, median ≤ {BAR['median_runs']}), with the improvements after it max "
               f"{max(runs)} median {statistics.median(runs):g}; "
               f"worst peak after run 0 {_f(max(after) if after else None)} (bar ≤ {BAR['peak_after']}); "

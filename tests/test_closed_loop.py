@@ -141,5 +141,7 @@ def test_each_plan_keeps_what_the_loop_missed_on_the_last_plan_before_it_ran(rob
         up, down = update._missed_ahead(newest, s, nothing, period)
         expected = update._unexplained(before, newest[1:], s, nothing, period)
         assert np.array_equal(up, expected[0]) and np.array_equal(down, expected[1])
-    # What the one-run loop missed at 0.7 of its speed: a few percent of the elbow's limit.
-    assert 0.005 < max(up[:, 2].max(), down[:, 2].max()) / PAPER_TORQUE[2] < 0.3
+    # What the one-run loop missed at 0.7 of its speed, along the path (median over s): one run
+    # cannot tell the speed terms apart, 15% of the elbow's limit measured.
+    along = np.median(np.maximum(up[:, 2], down[:, 2])) / PAPER_TORQUE[2]
+    assert 0.02 < along < 0.3, along

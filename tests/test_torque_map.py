@@ -105,7 +105,7 @@ def test_the_loop_converges_under_an_unmodelled_payload(tmp_path, prior):
     assert result.summary["final"]["status"] == "violation-free"
     assert len(records) <= 4, [r["T"] for r in records]
     worst = [max(r["max_torque_ratio"]) for r in records]
-    assert max(worst[1:]) <= 1.05, worst
+    assert max(worst[1:], default=0.0) <= 1.05, worst
     assert all(b <= max(a, 1.0) for a, b in zip(worst, worst[1:], strict=False)), worst
     # The final trajectory is the continuous solve on the learnt rows (not on the grid's columns).
     final = result.interactions[-1].trajectory

@@ -45,12 +45,15 @@ TRACKING_FLOOR = 1e-6
 DIVERGED = 0.5
 #: Smallest eigenvalue of the active joints' inertia, × its largest [-].
 MASS_FLOOR = 1e-3
-#: Inertia scale below which a fitted largest eigenvalue is taken as none [kg·m²].
+#: Inertia scale below which a fitted largest eigenvalue (or a row's ``a``, in the tie) is taken
+#: as none [kg·m²].
 MASS_SCALE = 1e-9
 #: A joint's gains count as measured where each is this many standard deviations of its fit [-].
 CLEAR = 5.0
-#: How closely the fitted inertia keeps ``M(s) q′(s)`` to the map's ``a(s)``, × each row's largest
-#: ``a`` [-] (1%: the tie overrides what the transients say, the wrist's row 1.8× off; 5% keeps both).
+#: How closely the fitted inertia keeps ``M(s) q′(s)`` to the map's ``a(s)`` at each of
+#: :data:`TIE_POINTS`, × each row's largest ``a`` [-] (cosine, 3 kg payload, two runs: 1% lets the
+#: tie override what the transients say, an entry 71% off; 5% keeps both, 39%). Its weight does not
+#: grow with the runs: the transients measured take over from it.
 MASS_TIE = 0.05
 #: Points along s where the tie to ``a(s)`` is held.
 TIE_POINTS = 21
@@ -123,17 +126,22 @@ class ClosedLoop:
 
         need = TorqueMap(path, limit, nominal, knots).fit(samples, extra=inertia)
         mass = np.array(need.extra_theta).reshape(limit.size, columns_of.size, mass_knots)
-        mass[active] = _symmetric_mass(samples, need, path, active, mass_knots)
+        symmetric = _symmetric_mass(samples, need, path, active, mass_knots)
+        if symmetric is None:
+            return None
+        mass[active] = symmetric
+        m = np.einsum("kn,ijn->kij", basis, mass)        # every row j, active columns
+        inertial = np.einsum("kja,ka->kj", m, samples.error_accel[:, active])
+        # The map again, with the inertia held: fitted beside each row's own inertia, it matched
+        # that one, not the symmetric M the transients are predicted with (what the loop then
+        # missed on its own runs grew from 0.40 to 0.49 of the payload's wrist limit).
+        need = TorqueMap(path, limit, nominal, knots).fit(_with_torque(samples, samples.tau + inertial))
         loop = cls(need, feedforward, mass, active, kp, kd, mass_knots)
         # The drive T − F fitted to what the error measured, M ë + K_d ė + K_p e, not as the
         # difference of two fits: each absorbs some of the other's step responses, and their
         # difference at a step of s̈ came out 7× too small (line, payload, run 1).
-        m = np.einsum("kn,ijn->kij", basis, mass)        # every row j, active columns
-        drive = (np.einsum("kja,ka->kj", m, samples.error_accel[:, active])
-                 + kp * samples.error + kd * samples.error_rate)
-        loop.drive = TorqueMap(path, limit, None, knots).fit(
-            Samples(samples.s, samples.sd, samples.sdd, drive, samples.run, samples.error, samples.error_rate,
-                    samples.error_accel))
+        drive = inertial + kp * samples.error + kd * samples.error_rate
+        loop.drive = TorqueMap(path, limit, None, knots).fit(_with_torque(samples, drive))
         return None if loop.unphysical() else loop
 
     def unphysical(self) -> bool:
@@ -177,7 +185,13 @@ class ClosedLoop:
         return fine.t[::SUBSTEPS], fine.s[::SUBSTEPS], r[::SUBSTEPS]
 
 
-def _symmetric_mass(samples: Samples, need: TorqueMap, path, active, mass_knots: int) -> np.ndarray:
+def _with_torque(samples: Samples, tau: np.ndarray) -> Samples:
+    """``samples`` with ``tau`` in place of the measured torques."""
+    return Samples(samples.s, samples.sd, samples.sdd, tau, samples.run, samples.error, samples.error_rate,
+                   samples.error_accel)
+
+
+def _symmetric_mass(samples: Samples, need: TorqueMap, path, active, mass_knots: int) -> np.ndarray | None:
     """The active joints' inertia ``M(s)`` fitted over all their rows at once, symmetric, and
     tied to the map's inertia term, ``(active, active, mass_knots)`` [kg·m²].
 
@@ -187,8 +201,11 @@ def _symmetric_mass(samples: Samples, need: TorqueMap, path, active, mass_knots:
     cross term of 0.9 where the arm has none). Two facts of rigid arms pin them down:
     ``M = Mᵀ`` (half the unknowns, each seen from two rows) and ``a(s) = M(s) q′(s)``, the map's
     coefficient of s̈ (``q̈ = q′ s̈ + q″ ṡ²``), held to :data:`MASS_TIE` of each row's largest
-    ``a`` (the joints outside the loop add their share of it). With both, the entries come
-    within 14–39% of the plant's (largest error, any entry, along the path).
+    ``a``. With both, on that run, every entry comes within 42% of the plant's (73% without).
+    The tie leaves out the share of ``a`` of the joints outside the loop (their ``M_jk q′_k``
+    is not known): where that share is large the tie misleads (line under ``default``, the
+    shoulder outside: 0.98 of an entry off with it, 0.80 without). None if the solve is not
+    finite (samples that are not).
     """
     idx = np.flatnonzero(active)
     n = idx.size
@@ -211,6 +228,8 @@ def _symmetric_mass(samples: Samples, need: TorqueMap, path, active, mass_knots:
     at = np.linspace(0.0, 1.0, TIE_POINTS)
     a, dq, tie_basis = need.terms(at)["a"], path.dq(at)[:, idx], hat_basis(at, mass_knots)
     gram, moment = np.zeros((unknowns, unknowns)), np.zeros(unknowns)
+    # A weak prior: inertias as large as the largest the map's a(s) implies, ×10.
+    size = 10.0 * max(float(np.max(np.abs(a[:, idx]))), MASS_SCALE)
     for i, j in enumerate(idx):
         # τ_j − T_j = −Σ_k M_jk ë_k, weighted by the row's noise (counted as the map counts it).
         weight = 1.0 / (need.noise[j] ** 2 * CORRELATED_SAMPLES)
@@ -218,12 +237,16 @@ def _symmetric_mass(samples: Samples, need: TorqueMap, path, active, mass_knots:
         gram += weight * np.einsum("ki,kj->ij", X, X)
         moment += weight * np.einsum("ki,k->i", X, residual[:, j])
         X = row_design(tie_basis, dq, i)
-        weight = 1.0 / (MASS_TIE * max(float(np.max(np.abs(a[:, j]))), MASS_SCALE)) ** 2
+        # Relative to the largest row's a: a row whose a is near zero does not override the data.
+        weight = 1.0 / (MASS_TIE * max(float(np.max(np.abs(a[:, j]))), 0.01 * size / 10.0, MASS_SCALE)) ** 2
         gram += weight * np.einsum("ki,kj->ij", X, X)
         moment += weight * np.einsum("ki,k->i", X, a[:, j])
-    # A weak prior: inertias as large as the largest the map's a(s) implies, ×10.
-    size = 10.0 * max(float(np.max(np.abs(a[:, idx]))), MASS_SCALE)
-    theta = np.linalg.solve(gram + np.eye(unknowns) / size ** 2, moment)
+    try:
+        theta = np.linalg.solve(gram + np.eye(unknowns) / size ** 2, moment)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.isfinite(theta)):
+        return None
     out = np.zeros((n, n, mass_knots))
     for p, (i, k) in enumerate(pairs):
         out[i, k] = out[k, i] = theta[p * mass_knots:(p + 1) * mass_knots]

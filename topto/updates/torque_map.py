@@ -14,23 +14,23 @@ where the runs have not been. ``prior="nominal"`` fits the difference from the n
 model's ``a, b, g`` instead (the model is the prior mean); ``prior="none"`` uses no
 dynamic model at all.
 
-The fit becomes torque rows linear in (s̈, ṡ²) (:class:`TorqueMapConstraints`), kept
-inside each limit by a margin: ``confidence`` × the fit's standard deviation at the
-planned states, plus the servo's *transients*: a torque map holds the torque the reference
-takes, but the drive follows the reference with a tracking error, and what it measures is
-that torque less the arm's inertia × the error's acceleration (up to 1.3 × a wrist's limit
-on a 3 kg payload). Where the runs tell the closed loop
-(:class:`~topto.updates.closed_loop.ClosedLoop`: the drive's feedforward and gains, the
-arm's coupled inertia, all fitted from the measured torques and positions), the transient
-is predicted for the plan itself and kept as margin, with the largest error that
-prediction made on any earlier run near each s; elsewhere the margin is the largest
-residual any run measured near each s. Where the runs measured a tracking error, each plan
-is also solved averaged over ``smooth`` seconds in time (:func:`~topto.core.topp.smoothed`,
-checked against the rows), so that s̈ ramps instead of stepping and the servo's transients
-stay small, and the faster of the two plans is kept. Viscous friction is bounded as in
-:class:`~topto.baselines.model.TorqueConstraints` (tangent at the planned ṡ, chord to the
-kinematic maximum). A speed-independent torque that alone exceeds a limit is reported at
-once (joint and s): no time law can follow that path.
+The fit becomes torque rows linear in (s̈, ṡ²) (:class:`TorqueMapConstraints`), kept inside
+each limit by a margin: ``confidence`` × the fit's standard deviation at the planned states,
+plus the servo's *transients*: a torque map holds the torque the reference takes, but the drive
+follows the reference with a tracking error, and what it measures is that torque less the arm's
+inertia × the error's acceleration (up to 1.3 × a wrist's limit on a 3 kg payload). Where the
+runs tell the closed loop (:class:`~topto.updates.closed_loop.ClosedLoop`: the drive's
+feedforward and gains, the arm's coupled inertia, all fitted from the measured torques and
+positions), the transient is predicted for the plan itself and kept as margin, 30% of it again
+(:data:`TRANSIENT_DOUBT`), and the larger of the largest error that prediction makes on any run
+so far near each s and what the loop fitted *before* the newest plan missed on it; elsewhere
+the margin is the largest residual any run measured near each s. Where the runs measured a
+tracking error, each plan is also solved averaged over ``smooth`` seconds in time
+(:func:`~topto.core.topp.smoothed`, checked against the rows), so that s̈ ramps instead of
+stepping and the servo's transients stay small, and the faster of the two plans is kept.
+Viscous friction is bounded as in :class:`~topto.baselines.model.TorqueConstraints` (tangent at
+the planned ṡ, chord to the kinematic maximum). A speed-independent torque that alone exceeds a
+limit is reported at once (joint and s): no time law can follow that path.
 """
 
 from __future__ import annotations
@@ -272,7 +272,8 @@ class TorqueMapUpdate(Update):
                      misses, measured, period: float, window: float) -> tuple[TorqueMapConstraints, Trajectory]:
         """The rows and their plan averaged over ``window`` seconds, with margins placed at the
         plan's own states: ``confidence`` × σ of the fit, the predicted transient and ``misses``
-        (what the prediction missed on the runs, or the measured residuals), each side."""
+        (what the prediction missed on the runs and on the newest plan before it ran, or the
+        measured residuals), each side."""
         ctx = self._ctx()
         up, down = misses
         std = np.zeros((s.size, ctx.torque.size))
@@ -320,9 +321,10 @@ class TorqueMapUpdate(Update):
     def _transient_margins(self, loop: ClosedLoop | None, trajectory: Trajectory, s: np.ndarray, measured,
                            period: float):
         """The servo's transient the closed loop predicts for ``trajectory`` on each side of the
-        map, the largest between each point ``s`` and its neighbours (:func:`_transient_window`);
-        with no loop none (the residuals measured are then in the misses), and the residuals
-        ``measured`` where its prediction diverges; each ``(P, dof)`` [N·m]."""
+        map, the largest between each point ``s`` and its neighbours (:func:`_transient_window`),
+        × (1 + :data:`TRANSIENT_DOUBT`); with no loop none (the residuals measured are then in
+        the misses), and the residuals ``measured`` where its prediction diverges; each
+        ``(P, dof)`` [N·m]."""
         if loop is None:
             return np.zeros_like(measured[0]), np.zeros_like(measured[1])
         predicted = loop.transients(trajectory, period)
@@ -346,11 +348,13 @@ class TorqueMapUpdate(Update):
         before that plan predicted its torques and transients, and the runs of it (its
         verifications included) measured otherwise. A fit explains the runs it was fitted to
         better than the next plan (cosine, 3 kg payload: the wrist's transient predicted 0.34 of
-        its limit, measured 0.39), so each plan also keeps the last such miss; zero before the
-        second plan has run."""
+        its limit, measured 0.39), so each plan also keeps the last such miss. The newest plan's
+        runs are the last ones with its time law (a verification, or a run the plant stopped and
+        that was run again). Zero before the second plan has run, and where the runs before it
+        told no closed loop."""
         zero = (np.zeros_like(measured[0]), np.zeros_like(measured[1]))
         first = len(runs) - 1
-        while first > 0 and runs[first].verification:
+        while first > 0 and _same_law(runs[first - 1].trajectory, runs[first].trajectory):
             first -= 1
         if first < 1:
             return zero
@@ -360,7 +364,7 @@ class TorqueMapUpdate(Update):
         return self._unexplained(before, runs[first:], s, measured, period)
 
     def _unexplained(self, loop: ClosedLoop, runs: Sequence[Run], s: np.ndarray, measured, period: float):
-        """What the closed loop's prediction missed on every run so far, on each side, largest
+        """What the closed loop's prediction missed on each of ``runs``, on each side, largest
         within :data:`MISS_WINDOW` of each point ``s``, each ``(P, dof)`` [N·m]; the measured
         residuals if it diverges on one of them."""
         positions, misses = [], []
@@ -403,6 +407,11 @@ class TorqueMapUpdate(Update):
                 f"the path cannot be followed: holding {ctx.path.joint_names[j]} still at s = {s[k]:.3g} takes "
                 f"{mean[k, j]:.4g} N·m (fitted to the runs, ±{std[k, j]:.2g}), over its limit "
                 f"{ctx.torque[j]:g} N·m, at any speed")
+
+
+def _same_law(a: Trajectory, b: Trajectory) -> bool:
+    """``a`` and ``b`` are one time law (the same points and speeds, read back or not)."""
+    return a.s.shape == b.s.shape and bool(np.array_equal(a.s, b.s) and np.array_equal(a.sd, b.sd))
 
 
 def _transient_window(at: np.ndarray, s: np.ndarray) -> float:

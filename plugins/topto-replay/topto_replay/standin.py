@@ -80,7 +80,8 @@ def register(cli) -> None:
         run_dir: str = typer.Argument(..., help="Run directory of a `topto plan --plant replay` run."),
         plant: str = typer.Option("mujoco", help="Simulated plant standing in for the robot."),
         mismatch: str = typer.Option("default", help="Its mismatch profile."),
-        seed: int = typer.Option(0, help="Seed of its sensor noise (+ the run number)."),
+        seed: int = typer.Option(0, help="Seed of its sensor noise (run k draws its k-th stream, as the plant "
+                                         "run directly does)."),
     ):
         """Answer the pending replay runs of RUN_DIR with a simulated robot (to try the flow)."""
         written = answer_pending(run_dir, plant, mismatch, seed)
