@@ -24,6 +24,8 @@ keeps the measured residuals as margins.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from topto.core.jit import njit
@@ -135,13 +137,13 @@ class ClosedLoop:
         # The map again, with the inertia held: fitted beside each row's own inertia, it matched
         # that one, not the symmetric M the transients are predicted with (what the loop then
         # missed on its own runs grew from 0.40 to 0.49 of the payload's wrist limit).
-        need = TorqueMap(path, limit, nominal, knots).fit(_with_torque(samples, samples.tau + inertial))
+        need = TorqueMap(path, limit, nominal, knots).fit(dataclasses.replace(samples, tau=samples.tau + inertial))
         loop = cls(need, feedforward, mass, active, kp, kd, mass_knots)
         # The drive T − F fitted to what the error measured, M ë + K_d ė + K_p e, not as the
         # difference of two fits: each absorbs some of the other's step responses, and their
         # difference at a step of s̈ came out 7× too small (line, payload, run 1).
         drive = inertial + kp * samples.error + kd * samples.error_rate
-        loop.drive = TorqueMap(path, limit, None, knots).fit(_with_torque(samples, drive))
+        loop.drive = TorqueMap(path, limit, None, knots).fit(dataclasses.replace(samples, tau=drive))
         return None if loop.unphysical() else loop
 
     def unphysical(self) -> bool:
@@ -185,12 +187,6 @@ class ClosedLoop:
         return fine.t[::SUBSTEPS], fine.s[::SUBSTEPS], r[::SUBSTEPS]
 
 
-def _with_torque(samples: Samples, tau: np.ndarray) -> Samples:
-    """``samples`` with ``tau`` in place of the measured torques."""
-    return Samples(samples.s, samples.sd, samples.sdd, tau, samples.run, samples.error, samples.error_rate,
-                   samples.error_accel)
-
-
 def _symmetric_mass(samples: Samples, need: TorqueMap, path, active, mass_knots: int) -> np.ndarray | None:
     """The active joints' inertia ``M(s)`` fitted over all their rows at once, symmetric, and
     tied to the map's inertia term, ``(active, active, mass_knots)`` [kg·m²].
@@ -228,8 +224,9 @@ def _symmetric_mass(samples: Samples, need: TorqueMap, path, active, mass_knots:
     at = np.linspace(0.0, 1.0, TIE_POINTS)
     a, dq, tie_basis = need.terms(at)["a"], path.dq(at)[:, idx], hat_basis(at, mass_knots)
     gram, moment = np.zeros((unknowns, unknowns)), np.zeros(unknowns)
+    largest = max(float(np.max(np.abs(a[:, idx]))), MASS_SCALE)
     # A weak prior: inertias as large as the largest the map's a(s) implies, ×10.
-    size = 10.0 * max(float(np.max(np.abs(a[:, idx]))), MASS_SCALE)
+    size = 10.0 * largest
     for i, j in enumerate(idx):
         # τ_j − T_j = −Σ_k M_jk ë_k, weighted by the row's noise (counted as the map counts it).
         weight = 1.0 / (need.noise[j] ** 2 * CORRELATED_SAMPLES)
@@ -238,7 +235,7 @@ def _symmetric_mass(samples: Samples, need: TorqueMap, path, active, mass_knots:
         moment += weight * np.einsum("ki,k->i", X, residual[:, j])
         X = row_design(tie_basis, dq, i)
         # Relative to the largest row's a: a row whose a is near zero does not override the data.
-        weight = 1.0 / (MASS_TIE * max(float(np.max(np.abs(a[:, j]))), 0.01 * size / 10.0, MASS_SCALE)) ** 2
+        weight = 1.0 / (MASS_TIE * max(float(np.max(np.abs(a[:, j]))), 0.01 * largest)) ** 2
         gram += weight * np.einsum("ki,kj->ij", X, X)
         moment += weight * np.einsum("ki,k->i", X, a[:, j])
     try:
