@@ -145,3 +145,28 @@ def test_each_plan_keeps_what_the_loop_missed_on_the_last_plan_before_it_ran(rob
     # cannot tell the speed terms apart, 15% of the elbow's limit measured.
     along = np.median(np.maximum(up[:, 2], down[:, 2])) / PAPER_TORQUE[2]
     assert 0.02 < along < 0.3, along
+
+
+def test_after_a_clean_run_the_next_plan_moves_towards_a_faster_one_as_far_as_its_own_samples_allow(
+        robot, cosine_path):
+    """The plan after a clean run re-solved with its margins at its own states only grows them;
+    the step from the clean run towards the plan solved with the clean run's margins, checked
+    sample by sample, is 15-25% faster here, and it runs clean within every kinematic row."""
+    from topto.updates.base import UpdateContext
+
+    plant = MujocoPlant(robot, mismatch="default", torque_limit=PAPER_TORQUE)
+    kinematic = KinematicConstraints(cosine_path, robot.velocity, PAPER_ACCELERATION)
+    update = TorqueMapUpdate()
+    update.prepare(UpdateContext(robot, cosine_path, robot.velocity, PAPER_ACCELERATION, PAPER_TORQUE))
+    runs = [_Run(plant, time_optimal(kinematic, cosine_path))]
+    runs.append(_Run(plant, update._rows_and_plan(runs)[1]))
+    clean = runs[-1]
+    assert np.abs(clean.measurement.tau / PAPER_TORQUE).max() < 1.0
+    towards = update._towards(update._evidence(runs), clean.trajectory)
+    assert towards is not None
+    constraints, plan = towards
+    assert constraints.time_law(cosine_path) is plan
+    assert 0.75 < plan.duration / clean.trajectory.duration < 0.95, (plan.duration, clean.trajectory.duration)
+    assert row_excess(kinematic, plan) <= 1.0 and kinematic_excess(kinematic, plan).max(initial=0.0) <= 1.0
+    peak = np.abs(plant.execute(plan).tau / PAPER_TORQUE).max()
+    assert peak < 1.0, peak

@@ -35,6 +35,7 @@ limit is reported at once (joint and s): no time law can follow that path.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -72,6 +73,8 @@ TRANSIENT_DOUBT = 0.3
 ROOM = 0.05
 #: Most solves spent placing the margins at the plan's own states.
 MARGIN_ITERATIONS = 8
+#: Halvings of the step from a clean run towards a faster plan (:meth:`TorqueMapUpdate._towards`).
+BISECTIONS = 7
 #: Points along s at which margins and reference states are held.
 MARGIN_POINTS = 2001
 #: Hat functions per term of the closed loop's maps: its inertia term holds the transients, so
@@ -221,7 +224,11 @@ class TorqueMapUpdate(Update):
         """After a clean run: the map refitted with it, if its plan is faster by more than ``improve``."""
         if self.improve_by <= 0:
             return None
-        constraints, planned = self._rows_and_plan(history)
+        evidence = self._evidence(history)
+        constraints, planned = self._plan_on(evidence, history[-1])
+        towards = self._towards(evidence, history[-1].trajectory)
+        if towards is not None and towards[1].duration < planned.duration:
+            constraints, planned = towards
         if planned.duration < history[-1].trajectory.duration * (1.0 - self.improve_by):
             return Change(constraints=constraints)
         return None
@@ -232,17 +239,19 @@ class TorqueMapUpdate(Update):
 
     def _rows_and_plan(self, history: Sequence[Run]) -> tuple[TorqueMapConstraints, Trajectory]:
         """The rows after ``history`` and the continuous plan on them (solved while placing the margins)."""
+        return self._plan_on(self._evidence(history), history[-1])
+
+    def _evidence(self, history: Sequence[Run]) -> "_Evidence":
+        """What the runs of ``history`` tell: the fit, the closed loop and the margins they measured."""
         ctx = self._ctx()
         runs = [run for run in history if run.measurement.t.size > 1]
         if not runs:
             raise LearningError(f"update torque-map: no run so far measured two samples (run {history[-1].k} "
                                 f"stopped at its start), so there is nothing to fit")
         samples = Samples.of(runs)
-        nominal = self._nominal()
         loop = self._loop(runs, samples)
-        fit = loop.need if loop is not None else TorqueMap(ctx.path, ctx.torque, nominal).fit(samples)
+        fit = loop.need if loop is not None else TorqueMap(ctx.path, ctx.torque, self._nominal()).fit(samples)
         s = np.linspace(0.0, 1.0, MARGIN_POINTS)
-        newest = history[-1]
         measured = self._residual_margins(fit, samples, s)
         # The runs' control period: the closed loop's prediction samples as they did.
         period = float(np.median(np.diff(runs[-1].measurement.t)))
@@ -254,10 +263,16 @@ class TorqueMapUpdate(Update):
         # Each window the plan may be averaged over, the fastest plan kept: smoothing costs about
         # its window in T, and pays only where the transients it removes were the margin.
         windows = sorted({0.0, self.smooth}) if tracking_error(samples, ctx.path) else [0.0]
+        return _Evidence(fit, loop, s, (up, down), measured, period, windows)
+
+    def _plan_on(self, evidence: "_Evidence", newest: Run) -> tuple[TorqueMapConstraints, Trajectory]:
+        """The fastest of the plans averaged over each of the evidence's windows (:meth:`_margin_plan`)."""
+        e = evidence
         best, failure = None, None
-        for window in windows:
+        for window in e.windows:
             try:
-                result = self._margin_plan(fit, loop, newest.trajectory, s, (up, down), measured, period, window)
+                result = self._margin_plan(e.fit, e.loop, newest.trajectory, e.s, e.misses, e.measured, e.period,
+                                           window)
             except LearningError as exc:
                 failure = exc
                 continue
@@ -267,6 +282,98 @@ class TorqueMapUpdate(Update):
             assert failure is not None
             raise failure
         return best
+
+    def _towards(self, evidence: "_Evidence", clean: Trajectory) -> tuple[TorqueMapConstraints, Trajectory] | None:
+        """After the clean run of ``clean``: the law furthest from it towards the plan solved with
+        the margins at its states whose torques, predicted sample by sample with their own
+        margins (:meth:`_excess`), go over the limits nowhere more than the clean run's were
+        predicted to near the same s (it measured clean there); None if no step does.
+
+        Placing the margins at a plan's own states by solving again need not settle: each solve
+        goes where the fit has not been and is slowed there, and the margins only grow (on
+        pick-and-place after two runs, 0.70 s solved first, 0.91 s after eight solves, against
+        0.73 s run clean). A law on the segment between two laws (ṡ² mixed, so s̈ too: the
+        kinematic rows hold on the way) is checked on its own samples instead, and the largest
+        step that holds is found by bisection."""
+        ctx, e = self._ctx(), evidence
+        own = self._excess(e, clean)
+        if own is None:
+            return None
+        # What the clean run is predicted over (it measured clean there) is allowed near it again.
+        allowed = np.maximum(_window_extremes(own[0], own[1][:, None], e.s, MISS_WINDOW)[0][:, 0], 0.0) + 1e-3
+        ref = _states_at(clean, e.s)
+        std = e.fit.predict(e.s, ref[0], ref[1])[1]
+        swing = self._transient_margins(e.loop, clean, e.s, e.measured, e.period)
+        hopeful = TorqueMapConstraints(
+            ctx.path, ctx.velocity, ctx.acceleration, torque=ctx.torque, torque_map=e.fit, reference=(e.s, ref[0]),
+            margin_up=self.confidence * std + e.misses[0] + swing[0],
+            margin_down=self.confidence * std + e.misses[1] + swing[1])
+        try:
+            fast = time_optimal(hopeful, ctx.path)
+        except LearningError:
+            return None
+        if fast.duration >= clean.duration:
+            return None
+        return self._between(e, clean, fast, allowed)
+
+    def _between(self, evidence: "_Evidence", clean: Trajectory, fast: Trajectory,
+                 allowed: np.ndarray) -> tuple[TorqueMapConstraints, Trajectory] | None:
+        """The law furthest from ``clean`` towards ``fast`` (ṡ² mixed) whose predicted excess
+        stays within ``allowed`` at each margin point, with rows whose margins are placed at its
+        own states; None if no step does."""
+        ctx, e = self._ctx(), evidence
+        columns = np.union1d(clean.s, fast.s)
+        slow_x = np.interp(columns, clean.s, clean.sd ** 2)
+        fast_x = np.interp(columns, fast.s, fast.sd ** 2)
+
+        def law(step: float) -> Trajectory:
+            return Trajectory(ctx.path, columns, np.sqrt(np.maximum((1 - step) * slow_x + step * fast_x, 0.0)))
+
+        def keeps(step: float) -> bool:
+            excess = self._excess(e, law(step))
+            return excess is not None and bool(np.all(excess[1] <= np.interp(excess[0], e.s, allowed)))
+
+        lo, hi = (1.0, 1.0) if keeps(1.0) else (0.0, 1.0)
+        for _ in range(BISECTIONS if lo < 1.0 else 0):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if keeps(mid) else (lo, mid)
+        if lo <= 0.0:
+            return None
+        plan = law(lo)
+        ref = _states_at(plan, e.s)
+        std = np.maximum(*(e.fit.predict(e.s, ref[0], sdd)[1] for sdd in _both_sdd(plan, e.s)))
+        swing = self._transient_margins(e.loop, plan, e.s, e.measured, e.period)
+        constraints = TorqueMapConstraints(
+            ctx.path, ctx.velocity, ctx.acceleration, torque=ctx.torque, torque_map=e.fit,
+            reference=(e.s, ref[0]), margin_up=self.confidence * std + e.misses[0] + swing[0],
+            margin_down=self.confidence * std + e.misses[1] + swing[1])
+        constraints.plan = plan
+        return constraints, plan
+
+    def _excess(self, evidence: "_Evidence", law: Trajectory) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(s, over)`` at every control sample of ``law``: how far the torque the closed loop
+        predicts there (the map's mean and the servo's transient, :data:`TRANSIENT_DOUBT` of it
+        again) with ``confidence`` × σ and the misses goes over the limits, as a fraction of each
+        limit, worst joint and side (≤ 0: inside), each ``(K,)``; None where the loop's
+        prediction diverges. Sample by sample, not window by window: a window's largest transient
+        beside the other side's mean at a switch of s̈ is a torque no sample measures."""
+        ctx, e = self._ctx(), evidence
+        if e.loop is None:
+            t = np.arange(int(np.ceil(law.duration / e.period - 1e-9)) + 1) * e.period
+            r = np.zeros((t.size, ctx.torque.size))
+        else:
+            predicted = e.loop.transients(law, e.period)
+            if predicted is None:
+                return None
+            t, _, r = predicted
+        ref = law.at(np.minimum(t, law.duration))
+        mean, std = e.fit.predict(ref.s, ref.sd, ref.sdd)
+        miss_up, miss_down = (np.column_stack([np.interp(ref.s, e.s, side[:, j]) for j in range(side.shape[1])])
+                              for side in e.misses)
+        tau, spare = mean + r, self.confidence * std
+        up = tau + spare + miss_up + TRANSIENT_DOUBT * np.maximum(r, 0.0)
+        down = -tau + spare + miss_down + TRANSIENT_DOUBT * np.maximum(-r, 0.0)
+        return ref.s, (np.maximum(up, down) / ctx.torque).max(axis=1) - 1.0
 
     def _margin_plan(self, fit: TorqueMap, loop: ClosedLoop | None, reference: Trajectory, s: np.ndarray,
                      misses, measured, period: float, window: float) -> tuple[TorqueMapConstraints, Trajectory]:
@@ -407,6 +514,29 @@ class TorqueMapUpdate(Update):
                 f"the path cannot be followed: holding {ctx.path.joint_names[j]} still at s = {s[k]:.3g} takes "
                 f"{mean[k, j]:.4g} N·m (fitted to the runs, ±{std[k, j]:.2g}), over its limit "
                 f"{ctx.torque[j]:g} N·m, at any speed")
+
+
+@dataclass(frozen=True, eq=False)
+class _Evidence:
+    """What the runs so far tell the update: the map ``fit``, the closed ``loop`` (or None), the
+    margin points ``s``, the ``misses`` and ``measured`` residual margins on each side (each
+    ``(P, dof)`` [N·m]), the control ``period`` [s] and the ``windows`` a plan may be averaged over [s]."""
+
+    fit: TorqueMap
+    loop: ClosedLoop | None
+    s: np.ndarray
+    misses: tuple[np.ndarray, np.ndarray]
+    measured: tuple[np.ndarray, np.ndarray]
+    period: float
+    windows: list[float]
+
+
+def _both_sdd(trajectory: Trajectory, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """s̈ of ``trajectory`` at the path points ``s`` in the segment on each side of each point."""
+    last = trajectory.s.size - 2
+    right = np.clip(np.searchsorted(trajectory.s, s, side="right") - 1, 0, last)
+    left = np.clip(np.searchsorted(trajectory.s, s, side="left") - 1, 0, last)
+    return trajectory.segment_sdd[left], trajectory.segment_sdd[right]
 
 
 def _same_law(a: Trajectory, b: Trajectory) -> bool:
