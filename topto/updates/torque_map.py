@@ -29,8 +29,11 @@ tracking error, each plan is also solved averaged over ``smooth`` seconds in tim
 (:func:`~topto.core.topp.smoothed`, checked against the rows), so that s̈ ramps instead of
 stepping and the servo's transients stay small, and the faster of the two plans is kept.
 Viscous friction is bounded as in :class:`~topto.baselines.model.TorqueConstraints` (tangent at
-the planned ṡ, chord to the kinematic maximum). A speed-independent torque that alone exceeds a
-limit is reported at once (joint and s): no time law can follow that path.
+the planned ṡ, chord to the kinematic maximum). After a clean run, the plan is also sought on
+the segment from that run towards the plan solved with the margins at its states, checked
+sample by sample (:meth:`TorqueMapUpdate._towards`): re-solving with the margins at each new
+plan's states only grows them. A speed-independent torque that alone exceeds a limit is
+reported at once (joint and s): no time law can follow that path.
 """
 
 from __future__ import annotations
