@@ -151,7 +151,8 @@ def test_after_a_clean_run_the_next_plan_moves_towards_a_faster_one_as_far_as_it
         robot, cosine_path):
     """The plan after a clean run re-solved with its margins at its own states only grows them;
     the step from the clean run towards the plan solved with the clean run's margins, checked
-    sample by sample, is 15-25% faster here, and it runs clean within every kinematic row."""
+    sample by sample, is 5-25% faster here (0.80 measured), and it runs clean within every
+    kinematic row."""
     from topto.updates.base import UpdateContext
 
     plant = MujocoPlant(robot, mismatch="default", torque_limit=PAPER_TORQUE)
@@ -170,3 +171,15 @@ def test_after_a_clean_run_the_next_plan_moves_towards_a_faster_one_as_far_as_it
     assert row_excess(kinematic, plan) <= 1.0 and kinematic_excess(kinematic, plan).max(initial=0.0) <= 1.0
     peak = np.abs(plant.execute(plan).tau / PAPER_TORQUE).max()
     assert peak < 1.0, peak
+
+
+def test_two_laws_columns_merge_without_a_segment_of_rounding_length():
+    """A 351-column grid and the 2001 points share points that differ in the last bit: merged,
+    they are one column (a segment 1e-16 long has an s̈ of rounding noise, up to 3.6× a limit)."""
+    from topto.updates.torque_map import _common_columns
+
+    for size in (301, 351, 551):
+        columns = _common_columns(np.linspace(0.0, 1.0, size), np.linspace(0.0, 1.0, 2001))
+        assert columns[0] == 0.0 and columns[-1] == 1.0
+        assert np.diff(columns).min() > 1e-9, size
+        assert np.union1d(np.linspace(0.0, 1.0, size), np.linspace(0.0, 1.0, 2001)).size > columns.size

@@ -224,7 +224,9 @@ class TorqueMapUpdate(Update):
         return Change(constraints=self.constraints(history))
 
     def improve(self, problem: PhaseProblem, history: Sequence[Run]) -> Change | None:
-        """After a clean run: the map refitted with it, if its plan is faster by more than ``improve``."""
+        """After a clean run: the map refitted with it, if its plan (the faster of the one solved
+        as after any run and the step towards a faster one, :meth:`_towards`) is faster by more
+        than ``improve``."""
         if self.improve_by <= 0:
             return None
         evidence = self._evidence(history)
@@ -299,11 +301,17 @@ class TorqueMapUpdate(Update):
         kinematic rows hold on the way) is checked on its own samples instead, and the largest
         step that holds is found by bisection."""
         ctx, e = self._ctx(), evidence
+        if e.loop is None and len(e.windows) > 1:
+            # The runs measured a tracking error that no fitted loop predicts: a step towards an
+            # unsmoothed plan would bring back steps of s̈ the check cannot see the cost of.
+            return None
         own = self._excess(e, clean)
         if own is None:
             return None
-        # What the clean run is predicted over (it measured clean there) is allowed near it again.
-        allowed = np.maximum(_window_extremes(own[0], own[1][:, None], e.s, MISS_WINDOW)[0][:, 0], 0.0) + 1e-3
+        # What the clean run is predicted over on each joint and side (it measured clean there)
+        # is allowed there near it again; every margin point sees one of its samples.
+        width = max(MISS_WINDOW, _transient_window(own[0], e.s))
+        allowed = tuple(_window_extremes(own[0], side, e.s, width)[0] + 1e-3 for side in own[1:])
         ref = _states_at(clean, e.s)
         std = e.fit.predict(e.s, ref[0], ref[1])[1]
         swing = self._transient_margins(e.loop, clean, e.s, e.measured, e.period)
@@ -320,12 +328,13 @@ class TorqueMapUpdate(Update):
         return self._between(e, clean, fast, allowed)
 
     def _between(self, evidence: "_Evidence", clean: Trajectory, fast: Trajectory,
-                 allowed: np.ndarray) -> tuple[TorqueMapConstraints, Trajectory] | None:
-        """The law furthest from ``clean`` towards ``fast`` (ṡ² mixed) whose predicted excess
-        stays within ``allowed`` at each margin point, with rows whose margins are placed at its
-        own states; None if no step does."""
+                 allowed) -> tuple[TorqueMapConstraints, Trajectory] | None:
+        """The furthest step from ``clean`` towards ``fast`` (ṡ² mixed, to 1/2^:data:`BISECTIONS`)
+        whose predicted excess at every control sample stays within ``allowed`` (upper and lower
+        side, each ``(P, dof)`` on the margin points) there, with rows whose margins are placed
+        at its own states; None if no step does."""
         ctx, e = self._ctx(), evidence
-        columns = np.union1d(clean.s, fast.s)
+        columns = _common_columns(clean.s, fast.s)
         slow_x = np.interp(columns, clean.s, clean.sd ** 2)
         fast_x = np.interp(columns, fast.s, fast.sd ** 2)
 
@@ -334,7 +343,8 @@ class TorqueMapUpdate(Update):
 
         def keeps(step: float) -> bool:
             excess = self._excess(e, law(step))
-            return excess is not None and bool(np.all(excess[1] <= np.interp(excess[0], e.s, allowed)))
+            return excess is not None and all(bool(np.all(side <= _at_points(e.s, bound, excess[0])))
+                                              for side, bound in zip(excess[1:], allowed, strict=True))
 
         lo, hi = (1.0, 1.0) if keeps(1.0) else (0.0, 1.0)
         for _ in range(BISECTIONS if lo < 1.0 else 0):
@@ -353,13 +363,14 @@ class TorqueMapUpdate(Update):
         constraints.plan = plan
         return constraints, plan
 
-    def _excess(self, evidence: "_Evidence", law: Trajectory) -> tuple[np.ndarray, np.ndarray] | None:
-        """``(s, over)`` at every control sample of ``law``: how far the torque the closed loop
-        predicts there (the map's mean and the servo's transient, :data:`TRANSIENT_DOUBT` of it
-        again) with ``confidence`` × σ and the misses goes over the limits, as a fraction of each
-        limit, worst joint and side (≤ 0: inside), each ``(K,)``; None where the loop's
-        prediction diverges. Sample by sample, not window by window: a window's largest transient
-        beside the other side's mean at a switch of s̈ is a torque no sample measures."""
+    def _excess(self, evidence: "_Evidence", law: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(s, over_up, over_down)`` at every control sample of ``law``: how far the torque the
+        closed loop predicts there (the map's mean and the servo's transient, :data:`TRANSIENT_DOUBT`
+        of it again) with ``confidence`` × σ and the misses goes over each joint's upper and lower
+        limit, as a fraction of the limit (≤ 0: inside), ``(K,)`` and twice ``(K, dof)``; None
+        where the loop's prediction diverges. Sample by sample, not window by window: a window's
+        largest transient beside the other side's mean at a switch of s̈ is a torque no sample
+        measures."""
         ctx, e = self._ctx(), evidence
         if e.loop is None:
             t = np.arange(int(np.ceil(law.duration / e.period - 1e-9)) + 1) * e.period
@@ -376,7 +387,7 @@ class TorqueMapUpdate(Update):
         tau, spare = mean + r, self.confidence * std
         up = tau + spare + miss_up + TRANSIENT_DOUBT * np.maximum(r, 0.0)
         down = -tau + spare + miss_down + TRANSIENT_DOUBT * np.maximum(-r, 0.0)
-        return ref.s, (np.maximum(up, down) / ctx.torque).max(axis=1) - 1.0
+        return ref.s, up / ctx.torque - 1.0, down / ctx.torque - 1.0
 
     def _margin_plan(self, fit: TorqueMap, loop: ClosedLoop | None, reference: Trajectory, s: np.ndarray,
                      misses, measured, period: float, window: float) -> tuple[TorqueMapConstraints, Trajectory]:
@@ -532,6 +543,20 @@ class _Evidence:
     measured: tuple[np.ndarray, np.ndarray]
     period: float
     windows: list[float]
+
+
+def _common_columns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The columns of two laws on [0, 1], merged; two that differ by rounding only (uniform grids
+    whose sizes share a factor) are one, or their segment's s̈ would be rounding noise."""
+    columns = np.union1d(a, b)
+    columns = columns[np.r_[True, np.diff(columns) > 1e-12]]
+    columns[-1] = 1.0
+    return columns
+
+
+def _at_points(s: np.ndarray, table: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """``table`` ``(P, dof)`` on the points ``s`` interpolated at the positions ``at``, ``(K, dof)``."""
+    return np.column_stack([np.interp(at, s, table[:, j]) for j in range(table.shape[1])])
 
 
 def _both_sdd(trajectory: Trajectory, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
