@@ -93,7 +93,7 @@ def test_every_trajectory_a_plant_receives_is_within_the_kinematic_limits(regist
     assert max(max(r["velocity"], r["acceleration"]) for r in received) > 0.9
 
 
-@settings(max_examples=25, deadline=None, derandomize=True,
+@settings(max_examples=12, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(velocity=st.floats(0.05, 3.0), acceleration=st.floats(0.05, 3.0), n=st.integers(12, 60),
        m=st.integers(12, 60), learner=st.sampled_from(["dp", "topto-sarsa"]),

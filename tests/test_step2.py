@@ -213,9 +213,11 @@ def test_a_bad_marking_plugin_is_answered_and_the_run_kept(tmp_path):
 def test_verify_repeats_the_clean_trajectory_and_ends_only_when_all_are_clean(tmp_path):
     """--verify 3: the clean final trajectory is run 3 more times, each recorded as a
     verification; the loop ends violation-free only then."""
-    plain = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path / "a"), max_interactions=40))
+    # The mild profile: two runs to violation-free, the verifications are what is under test.
+    plain = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path / "a"), max_interactions=40,
+                            mismatch="mild"))
     verified = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path / "b"),
-                               max_interactions=40, verify=3))
+                               max_interactions=40, verify=3, mismatch="mild"))
     runs = verified.summary["interactions"]
     assert verified.summary["final"]["status"] == "violation-free"
     assert [r["verification"] for r in runs[-3:]] == [True, True, True] and runs[-4]["verification"] is False

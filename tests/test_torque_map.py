@@ -113,9 +113,12 @@ def test_the_loop_converges_under_an_unmodelled_payload(tmp_path, prior):
 
 
 def test_a_resumed_torque_map_run_repeats_the_uninterrupted_one(tmp_path):
-    config = dict(path="line", plant="mujoco", mismatch="payload", update="torque-map",
-                  update_options={"prior": "nominal"}, max_interactions=8)
+    """Cut after the first clean run, the resumed loop rebuilds the fitted plan from the runs on
+    record and the improvement after the clean one, and runs what the uninterrupted loop ran."""
+    config = dict(path="line", plant="mujoco", mismatch="default", update="torque-map", max_interactions=8)
     whole = plan(PlanConfig(out=str(tmp_path / "whole"), **config)).summary["interactions"]
+    # Run 0 over a limit, run 1 fitted and clean, run 2 its improvement: the cut is between them.
+    assert len(whole) >= 3 and whole[0]["violations"] > 0 and whole[1]["violations"] == 0
 
     def stop_after_second(record):
         if record["k"] == 1:
