@@ -123,7 +123,7 @@ class TorqueMapConstraints(KinematicConstraints):
         return time_optimal(self, path, smooth=self.smooth)
 
     def _at(self, table: np.ndarray, s: np.ndarray) -> np.ndarray:
-        return np.column_stack([np.interp(s, self.ref_s, table[:, j]) for j in range(table.shape[1])])
+        return _at_points(self.ref_s, table, s)
 
     def torque_rows(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(a, b_up, b_down, upper, lower, hold)`` at ``s``: ``lower ≤ a s̈ + b ṡ² ≤ upper``
@@ -315,12 +315,8 @@ class TorqueMapUpdate(Update):
         ref = _states_at(clean, e.s)
         std = e.fit.predict(e.s, ref[0], ref[1])[1]
         swing = self._transient_margins(e.loop, clean, e.s, e.measured, e.period)
-        hopeful = TorqueMapConstraints(
-            ctx.path, ctx.velocity, ctx.acceleration, torque=ctx.torque, torque_map=e.fit, reference=(e.s, ref[0]),
-            margin_up=self.confidence * std + e.misses[0] + swing[0],
-            margin_down=self.confidence * std + e.misses[1] + swing[1])
         try:
-            fast = time_optimal(hopeful, ctx.path)
+            fast = time_optimal(self._rows_at(e, ref[0], std, swing), ctx.path)
         except LearningError:
             return None
         if fast.duration >= clean.duration:
@@ -356,12 +352,18 @@ class TorqueMapUpdate(Update):
         ref = _states_at(plan, e.s)
         std = np.maximum(*(e.fit.predict(e.s, ref[0], sdd)[1] for sdd in _both_sdd(plan, e.s)))
         swing = self._transient_margins(e.loop, plan, e.s, e.measured, e.period)
-        constraints = TorqueMapConstraints(
-            ctx.path, ctx.velocity, ctx.acceleration, torque=ctx.torque, torque_map=e.fit,
-            reference=(e.s, ref[0]), margin_up=self.confidence * std + e.misses[0] + swing[0],
-            margin_down=self.confidence * std + e.misses[1] + swing[1])
+        constraints = self._rows_at(e, ref[0], std, swing)
         constraints.plan = plan
         return constraints, plan
+
+    def _rows_at(self, evidence: "_Evidence", sd: np.ndarray, std: np.ndarray, swing) -> TorqueMapConstraints:
+        """The rows with their margins placed at the speeds ``sd`` on the evidence's points:
+        ``confidence`` × ``std``, the misses and the transient ``swing``, each side."""
+        ctx, e = self._ctx(), evidence
+        return TorqueMapConstraints(
+            ctx.path, ctx.velocity, ctx.acceleration, torque=ctx.torque, torque_map=e.fit, reference=(e.s, sd),
+            margin_up=self.confidence * std + e.misses[0] + swing[0],
+            margin_down=self.confidence * std + e.misses[1] + swing[1])
 
     def _excess(self, evidence: "_Evidence", law: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """``(s, over_up, over_down)`` at every control sample of ``law``: how far the torque the
@@ -382,8 +384,7 @@ class TorqueMapUpdate(Update):
             t, _, r = predicted
         ref = law.at(np.minimum(t, law.duration))
         mean, std = e.fit.predict(ref.s, ref.sd, ref.sdd)
-        miss_up, miss_down = (np.column_stack([np.interp(ref.s, e.s, side[:, j]) for j in range(side.shape[1])])
-                              for side in e.misses)
+        miss_up, miss_down = (_at_points(e.s, side, ref.s) for side in e.misses)
         tau, spare = mean + r, self.confidence * std
         up = tau + spare + miss_up + TRANSIENT_DOUBT * np.maximum(r, 0.0)
         down = -tau + spare + miss_down + TRANSIENT_DOUBT * np.maximum(-r, 0.0)
@@ -497,7 +498,7 @@ class TorqueMapUpdate(Update):
             t, _, r = predicted
             ref = run.trajectory.at(m.t)
             # At the measured instants (a plant's samples may start late or have gaps).
-            transient = np.column_stack([np.interp(m.t, t, r[:, j]) for j in range(r.shape[1])])
+            transient = _at_points(t, r, m.t)
             expected = loop.need.predict(ref.s, ref.sd, ref.sdd, spread=False)[0] + transient
             positions.append(ref.s)
             misses.append(m.tau - expected)
@@ -555,7 +556,8 @@ def _common_columns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _at_points(s: np.ndarray, table: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """``table`` ``(P, dof)`` on the points ``s`` interpolated at the positions ``at``, ``(K, dof)``."""
+    """``table`` ``(P, dof)`` on the increasing points ``s`` interpolated, column by column, at
+    ``at``, ``(K, dof)``."""
     return np.column_stack([np.interp(at, s, table[:, j]) for j in range(table.shape[1])])
 
 
