@@ -183,3 +183,37 @@ def test_two_laws_columns_merge_without_a_segment_of_rounding_length():
         assert columns[0] == 0.0 and columns[-1] == 1.0
         assert np.diff(columns).min() > 1e-9, size
         assert np.union1d(np.linspace(0.0, 1.0, size), np.linspace(0.0, 1.0, 2001)).size > columns.size
+
+
+def test_the_fit_follows_friction_through_a_joints_reversal(robot, monkeypatch):
+    """MuJoCo under ``default``, pick-and-place: the elbow reverses at s = 0.5 and its friction
+    turns over in the ~15 ms before. With the sign of q̇ alone the loop fitted to two runs missed
+    0.082 of the limit there; with the reversal's shapes, 0.020."""
+    import topto.updates.torque_fit as torque_fit
+    from topto.paths.joint_file import joint_path
+
+    path = joint_path(robot, "examples/paths/topto6_pick_place.csv")
+    plant = MujocoPlant(robot, mismatch="default", torque_limit=PAPER_TORQUE)
+    first = time_optimal(KinematicConstraints(path, robot.velocity, PAPER_ACCELERATION), path)
+    runs = [_Run(plant, first), _Run(plant, Trajectory_scaled(first, 0.85))]
+    samples = Samples.of(runs)
+
+    def missed_at_the_reversal() -> float:
+        loop = ClosedLoop.fit(samples, path, PAPER_TORQUE, knots=LOOP_KNOTS)
+        assert loop is not None
+        worst = 0.0
+        for run in runs:
+            m = run.measurement
+            t, _, r = loop.transients(run.trajectory, plant.control_period)
+            ref = run.trajectory.at(m.t)
+            k = min(m.t.size, t.size)
+            expected = loop.need.predict(ref.s, ref.sd, ref.sdd, spread=False)[0][:k] + r[:k]
+            near = np.abs(ref.s[:k] - 0.5) < 0.02
+            worst = max(worst, float(np.abs(m.tau[:k, 2] - expected[:, 2])[near].max()) / PAPER_TORQUE[2])
+        return worst
+
+    with_shapes = missed_at_the_reversal()
+    monkeypatch.setattr(torque_fit, "COULOMB_SHAPES", ())
+    sign_alone = missed_at_the_reversal()
+    assert sign_alone > 0.06, sign_alone
+    assert with_shapes < 0.5 * sign_alone, (with_shapes, sign_alone)

@@ -5,7 +5,8 @@ Along a fixed path every joint's torque of a rigid arm with friction is
 .. math::  \tau_j = a_j(s)\,\ddot s + b_j(s)\,\dot s^2 + v_j\,\dot q_j + f_j \tanh(\dot q_j / \epsilon) + c_j(s)
 
 with ``q̇_j = q′_j(s) ṡ``: ``a`` the inertia the path sees (rotor included), ``b`` the
-centripetal and Coriolis terms, ``v`` viscous and ``f`` Coulomb friction, ``c`` gravity and a
+centripetal and Coriolis terms, ``v`` viscous and ``f`` Coulomb friction (with the shapes it
+may take through a reversal of the joint, :data:`COULOMB_SHAPES`), ``c`` gravity and a
 sensor's bias. ``a, b, c`` are smooth unknown functions of s, written on hat functions along s;
 every control sample of every run is one linear equation in their coefficients.
 :class:`TorqueMap` fits them by Bayesian least squares (a Gaussian prior on each term's size and
@@ -32,11 +33,28 @@ __all__ = ["TorqueMap", "Samples", "hat_basis", "KNOTS"]
 KNOTS = 12
 #: Joint speed over which Coulomb friction reaches its full value in the fit [rad/s].
 COULOMB_SPEED = 0.05
+#: The shapes friction may take through a reversal of a joint, each ``(lead [s], speed [rad/s])``:
+#: ``tanh((q̇ + lead·q̈) / speed)`` less the full term. Through a reversal a gearbox's friction
+#: (and MuJoCo's dry friction) is no function of q̇ alone: on pick-and-place the elbow's measured
+#: torque turns over the ~15 ms before its reversal, which the sign of q̇ put at one instant, and
+#: the fit missed 8% of the limit there in every run. Zero away from a reversal.
+COULOMB_SHAPES = ((0.0, 0.3), (0.005, 0.05), (0.005, 0.3), (0.01, 0.05), (0.01, 0.3))
+#: Prior size of each shape's coefficient, × the joint's limit [-].
+SHAPE_SIZE = 0.1
 #: Consecutive samples counted as one independent equation (the servo's transients are
 #: correlated over ~10 ms at 1 ms): keeps the fit's uncertainty honest.
 CORRELATED_SAMPLES = 10
 #: Roughness prior: the second difference of a term between knots, × the term's size.
 ROUGHNESS = 0.1
+
+
+def coulomb_columns(qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+    """The Coulomb terms of one joint at its speeds ``qd`` [rad/s] and accelerations ``qdd``
+    [rad/s²]: the full term, then each of :data:`COULOMB_SHAPES`, ``(K, 1 + len(COULOMB_SHAPES))``."""
+    qd, qdd = np.asarray(qd, dtype=float)[:, None], np.asarray(qdd, float)[:, None]
+    lead, speed = np.asarray(COULOMB_SHAPES, dtype=float).reshape(-1, 2).T
+    full = np.tanh(qd / COULOMB_SPEED)
+    return np.hstack([full, np.tanh((qd + qdd * lead) / speed) - full])
 
 
 def hat_basis(s: np.ndarray, knots: int) -> np.ndarray:
@@ -94,13 +112,17 @@ class TorqueMap:
         self.path, self.limit, self.nominal, self.knots = path, np.asarray(torque_limit, float), nominal, knots
 
     # Features ---------------------------------------------------------------
-    def _design(self, s, sd, sdd, j: int, dq=None) -> np.ndarray:
+    def _design(self, s, sd, sdd, j: int, dq=None, ddq=None) -> np.ndarray:
         basis = hat_basis(s, self.knots)
         if dq is None:
             dq = self.path.dq(s)
+        if ddq is None:
+            ddq = self.path.ddq(s)
         qd = dq[:, j] * sd
-        return np.hstack([basis * sdd[:, None], basis * (sd ** 2)[:, None], basis,
-                          qd[:, None], np.tanh(qd / COULOMB_SPEED)[:, None]])
+        # The shapes take the joint's acceleration less q′·s̈ (small where q′ turns over, at a
+        # reversal), so that no row has s̈ inside a tanh.
+        return np.hstack([basis * sdd[:, None], basis * (sd ** 2)[:, None], basis, qd[:, None],
+                          coulomb_columns(qd, ddq[:, j] * sd ** 2)])
 
     def _prior_mean(self, s, sd, sdd) -> np.ndarray:
         if self.nominal is None:
@@ -121,17 +143,17 @@ class TorqueMap:
         """
         k = self.knots
         y = samples.tau - self._prior_mean(samples.s, samples.sd, samples.sdd)
-        dq = self.path.dq(samples.s)
+        dq, ddq = self.path.dq(samples.s), self.path.ddq(samples.s)
         # Each term's prior size: as large as the limit at the largest s̈, ṡ², q̇ the runs reached.
         sdd_ref = max(float(np.percentile(np.abs(samples.sdd), 90)), 1e-3)
         x_ref = max(float(np.percentile(samples.sd ** 2, 90)), 1e-3)
         self.theta, self.cov, self.noise, self.extra_theta, self.extra_std = [], [], [], [], []
-        own = 3 * k + 2
+        own = 3 * k + 2 + len(COULOMB_SHAPES)
         for j, limit in enumerate(self.limit):
-            X = self._design(samples.s, samples.sd, samples.sdd, j, dq)
+            X = self._design(samples.s, samples.sd, samples.sdd, j, dq, ddq)
             qd_ref = max(float(np.max(np.abs(X[:, 3 * k]))), 1e-3)
             size = np.r_[np.full(k, limit / sdd_ref), np.full(k, limit / x_ref), np.full(k, limit),
-                         limit / qd_ref, 0.2 * limit]
+                         limit / qd_ref, 0.2 * limit, np.full(len(COULOMB_SHAPES), SHAPE_SIZE * limit)]
             blocks = [(t * k, k) for t in range(3)]
             if extra is not None:
                 columns, sizes, smooth = extra(j)
@@ -151,11 +173,11 @@ class TorqueMap:
         """Mean and standard deviation of the torques at states ``(s, ṡ, s̈)`` [N·m], each ``(K, dof)``
         (the deviation NaN with ``spread=False``: the mean alone is far cheaper)."""
         s, sd, sdd = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (s, sd, sdd))
-        dq = self.path.dq(s)
+        dq, ddq = self.path.dq(s), self.path.ddq(s)
         mean = self._prior_mean(s, sd, sdd)
         std = np.full_like(mean, np.nan)
         for j in range(self.limit.size):
-            X = self._design(s, sd, sdd, j, dq)
+            X = self._design(s, sd, sdd, j, dq, ddq)
             mean[:, j] += np.einsum("ki,i->k", X, self.theta[j])
             if spread:
                 # Two operands at a time (a three-operand einsum loops over all of n·i·j at once, 10× slower).
@@ -165,14 +187,15 @@ class TorqueMap:
 
     def terms(self, s) -> dict[str, np.ndarray]:
         """The map's terms at ``s``, each ``(K, dof)`` [N·m per unit]: ``a`` (× s̈), ``b`` (× ṡ²),
-        ``c`` (constant), ``viscous`` (per joint, × q̇) and ``coulomb`` (per joint)."""
+        ``c`` (constant), ``viscous`` (per joint, × q̇) and ``coulomb`` (per joint, ``(dof, 1 +
+        len(COULOMB_SHAPES))``: × each of :func:`coulomb_columns`)."""
         s = np.atleast_1d(np.asarray(s, dtype=float))
         k, basis = self.knots, hat_basis(s, self.knots)
         theta = np.array(self.theta)                          # (dof, 3k + 2)
         def on(part):
             return np.einsum("ki,ji->kj", basis, part)
         out = {"a": on(theta[:, :k]), "b": on(theta[:, k:2 * k]), "c": on(theta[:, 2 * k:3 * k]),
-               "viscous": theta[:, 3 * k], "coulomb": theta[:, 3 * k + 1]}
+               "viscous": theta[:, 3 * k], "coulomb": theta[:, 3 * k + 1:]}
         if self.nominal is not None:
             a, b, g = self.nominal(s)
             out["a"], out["b"], out["c"] = out["a"] + a, out["b"] + b, out["c"] + g

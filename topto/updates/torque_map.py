@@ -52,7 +52,7 @@ from topto.core.trajectory import Trajectory
 from topto.robots.robot import path_torque_terms
 from topto.updates.base import Change, Run, Update, UpdateContext
 from topto.updates.closed_loop import ClosedLoop, tracking_error
-from topto.updates.torque_fit import COULOMB_SPEED, KNOTS, Samples, TorqueMap, hat_basis
+from topto.updates.torque_fit import KNOTS, Samples, TorqueMap, coulomb_columns, hat_basis
 
 __all__ = ["TorqueMap", "TorqueMapConstraints", "TorqueMapUpdate", "PRIORS", "KNOTS", "hat_basis"]
 
@@ -136,7 +136,10 @@ class TorqueMapConstraints(KinematicConstraints):
         with np.errstate(divide="ignore"):      # the velocity limits bound every feasible ṡ
             top = np.maximum(np.min(self.velocity / np.abs(dq), axis=1), sd0)
         visc = terms["viscous"] * dq                                    # × ṡ
-        coulomb = terms["coulomb"] * np.tanh(dq * sd0[:, None] / COULOMB_SPEED)
+        # Coulomb friction at the reference speed (its shapes through a reversal too).
+        qd0, qdd0 = dq * sd0[:, None], self.path.ddq(s) * (sd0 ** 2)[:, None]
+        coulomb = np.stack([coulomb_columns(qd0[:, j], qdd0[:, j]) @ terms["coulomb"][j]
+                            for j in range(dq.shape[1])], axis=1)
         c = terms["c"] + coulomb
         # Upper row: an upper bound of visc·ṡ; lower row: a lower bound (tangent on the concave side).
         x0, root_top = (sd0 ** 2)[:, None], top[:, None]
