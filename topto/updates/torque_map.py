@@ -227,17 +227,21 @@ class TorqueMapUpdate(Update):
         return Change(constraints=self.constraints(history))
 
     def improve(self, problem: PhaseProblem, history: Sequence[Run]) -> Change | None:
-        """After a clean run: the map refitted with it, if its plan (the faster of the one solved
-        as after any run and the step towards a faster one, :meth:`_towards`) is faster by more
-        than ``improve``."""
+        """After a clean run: the map refitted with it, if its plan is faster by more than
+        ``improve``: the faster of the steps from the clean run (:meth:`_towards`) towards the
+        plan solved with the margins at its states and towards the plan solved as after any run.
+        Both are checked sample by sample: the second, run unchecked, went 1.8% over on
+        pick-and-place (its rows' margins said clean; the samples' prediction, 8% over)."""
         if self.improve_by <= 0:
             return None
-        evidence = self._evidence(history)
-        constraints, planned = self._plan_on(evidence, history[-1])
-        towards = self._towards(evidence, history[-1].trajectory)
-        if towards is not None and towards[1].duration < planned.duration:
-            constraints, planned = towards
-        if planned.duration < history[-1].trajectory.duration * (1.0 - self.improve_by):
+        evidence, clean = self._evidence(history), history[-1].trajectory
+        resolved = self._plan_on(evidence, history[-1])[1]
+        candidates = [self._towards(evidence, clean), self._towards(evidence, clean, resolved)]
+        found = [c for c in candidates if c is not None]
+        if not found:
+            return None
+        constraints, planned = min(found, key=lambda c: c[1].duration)
+        if planned.duration < clean.duration * (1.0 - self.improve_by):
             return Change(constraints=constraints)
         return None
 
@@ -291,11 +295,13 @@ class TorqueMapUpdate(Update):
             raise failure
         return best
 
-    def _towards(self, evidence: "_Evidence", clean: Trajectory) -> tuple[TorqueMapConstraints, Trajectory] | None:
-        """After the clean run of ``clean``: the law furthest from it towards the plan solved with
-        the margins at its states whose torques, predicted sample by sample with their own
-        margins (:meth:`_excess`), go over the limits nowhere more than the clean run's were
-        predicted to near the same s (it measured clean there); None if no step does.
+    def _towards(self, evidence: "_Evidence", clean: Trajectory,
+                 target: Trajectory | None = None) -> tuple[TorqueMapConstraints, Trajectory] | None:
+        """After the clean run of ``clean``: the law furthest from it towards ``target`` (by
+        default the plan solved with the margins at its states) whose torques, predicted sample
+        by sample with their own margins (:meth:`_excess`), go over the limits nowhere more than
+        the clean run's were predicted to near the same s (it measured clean there); None if no
+        step does.
 
         Placing the margins at a plan's own states by solving again need not settle: each solve
         goes where the fit has not been and is slowed there, and the margins only grow (on
@@ -315,13 +321,15 @@ class TorqueMapUpdate(Update):
         # is allowed there near it again; every margin point sees one of its samples.
         width = max(MISS_WINDOW, _transient_window(own[0], e.s))
         allowed = tuple(_window_extremes(own[0], side, e.s, width)[0] + 1e-3 for side in own[1:])
-        ref = _states_at(clean, e.s)
-        std = e.fit.predict(e.s, ref[0], ref[1])[1]
-        swing = self._transient_margins(e.loop, clean, e.s, e.measured, e.period)
-        try:
-            fast = time_optimal(self._rows_at(e, ref[0], std, swing), ctx.path)
-        except LearningError:
-            return None
+        fast = target
+        if fast is None:
+            ref = _states_at(clean, e.s)
+            std = e.fit.predict(e.s, ref[0], ref[1])[1]
+            swing = self._transient_margins(e.loop, clean, e.s, e.measured, e.period)
+            try:
+                fast = time_optimal(self._rows_at(e, ref[0], std, swing), ctx.path)
+            except LearningError:
+                return None
         if fast.duration >= clean.duration:
             return None
         return self._between(e, clean, fast, allowed)
@@ -385,7 +393,9 @@ class TorqueMapUpdate(Update):
             if predicted is None:
                 return None
             t, _, r = predicted
-        ref = law.at(np.minimum(t, law.duration))
+        # After its end the reference is at rest (s̈ = 0), as the plant runs it; the servo's
+        # transient of the stop goes on.
+        ref = law.at(t)
         mean, std = e.fit.predict(ref.s, ref.sd, ref.sdd)
         miss_up, miss_down = (_at_points(e.s, side, ref.s) for side in e.misses)
         tau, spare = mean + r, self.confidence * std
