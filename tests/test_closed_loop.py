@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,7 @@ from topto.updates.closed_loop import ClosedLoop
 from topto.updates.torque_map import LOOP_KNOTS, Samples, TorqueMapUpdate
 
 PAPER_TORQUE = np.array([104.0, 103.0, 35.0, 8.0, 6.5, 6.5])
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 class _Run:
@@ -192,7 +195,7 @@ def test_the_fit_follows_friction_through_a_joints_reversal(robot, monkeypatch):
     import topto.updates.torque_fit as torque_fit
     from topto.paths.joint_file import joint_path
 
-    path = joint_path(robot, "examples/paths/topto6_pick_place.csv")
+    path = joint_path(robot, os.path.join(ROOT, "examples", "paths", "topto6_pick_place.csv"))
     plant = MujocoPlant(robot, mismatch="default", torque_limit=PAPER_TORQUE)
     first = time_optimal(KinematicConstraints(path, robot.velocity, PAPER_ACCELERATION), path)
     runs = [_Run(plant, first), _Run(plant, Trajectory_scaled(first, 0.85))]

@@ -37,7 +37,8 @@ COULOMB_SPEED = 0.05
 #: ``tanh((q̇ + lead·q̈) / speed)`` less the full term. Through a reversal a gearbox's friction
 #: (and MuJoCo's dry friction) is no function of q̇ alone: on pick-and-place the elbow's measured
 #: torque turns over the ~15 ms before its reversal, which the sign of q̇ put at one instant, and
-#: the fit missed 8% of the limit there in every run. Zero away from a reversal.
+#: the fit missed 8% of the limit there in every run. Zero where the joint moves faster than
+#: ~2 w (away from a reversal, and from the path's ends, where every joint starts and stops).
 COULOMB_SHAPES = ((0.0, 0.3), (0.005, 0.05), (0.005, 0.3), (0.01, 0.05), (0.01, 0.3))
 #: Prior size of each shape's coefficient, × the joint's limit [-].
 SHAPE_SIZE = 0.1
@@ -191,7 +192,7 @@ class TorqueMap:
         len(COULOMB_SHAPES))``: × each of :func:`coulomb_columns`)."""
         s = np.atleast_1d(np.asarray(s, dtype=float))
         k, basis = self.knots, hat_basis(s, self.knots)
-        theta = np.array(self.theta)                          # (dof, 3k + 2)
+        theta = np.array(self.theta)                          # (dof, 3k + 2 + len(COULOMB_SHAPES))
         def on(part):
             return np.einsum("ki,ji->kj", basis, part)
         out = {"a": on(theta[:, :k]), "b": on(theta[:, k:2 * k]), "c": on(theta[:, 2 * k:3 * k]),

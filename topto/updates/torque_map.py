@@ -235,8 +235,11 @@ class TorqueMapUpdate(Update):
         if self.improve_by <= 0:
             return None
         evidence, clean = self._evidence(history), history[-1].trajectory
-        resolved = self._plan_on(evidence, history[-1])[1]
-        candidates = [self._towards(evidence, clean), self._towards(evidence, clean, resolved)]
+        candidates = [self._towards(evidence, clean)]
+        try:
+            candidates.append(self._towards(evidence, clean, self._plan_on(evidence, history[-1])[1]))
+        except LearningError:
+            pass                 # no motion on the re-solved rows: the other step may still be taken
         found = [c for c in candidates if c is not None]
         if not found:
             return None
