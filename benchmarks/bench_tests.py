@@ -1,11 +1,12 @@
-"""Wall time of the README's test command (the whole suite), median of several runs.
+"""Wall time of the README's test command, median of several runs.
 
 Runs ``python -m pytest -q -n auto`` (one process per core, as the README's Quick start
-line) ``--runs`` times from this checkout, in the interpreter running this script, and
-prints each run's wall time and the min / median / max. Every run must pass; a failing run
-stops the benchmark with its exit status.
+line; the slow end-to-end tests left out, as there) ``--runs`` times from this checkout, in
+the interpreter running this script, and prints each run's wall time and the min / median /
+max. ``--marker slow`` times the slow tests CI runs beside it instead (``-m slow``). Every run
+must pass; a failing run stops the benchmark with its exit status.
 
-    python benchmarks/bench_tests.py [--runs 3] [--workers auto]
+    python benchmarks/bench_tests.py [--runs 3] [--workers auto] [--marker slow]
 """
 
 from __future__ import annotations
@@ -24,11 +25,14 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--workers", default="auto", help="pytest-xdist's -n (0: one process)")
+    parser.add_argument("--marker", default=None, help="pytest's -m (default: the README's run)")
     args = parser.parse_args()
     walls = []
     for k in range(args.runs):
         start = time.perf_counter()
-        done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", args.workers, "-p", "no:cacheprovider"],
+        marker = [] if args.marker is None else ["-m", args.marker]
+        done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", args.workers, "-p", "no:cacheprovider",
+                               *marker],
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         walls.append(time.perf_counter() - start)
         last = done.stdout.strip().splitlines()[-1] if done.stdout.strip() else ""
@@ -40,7 +44,8 @@ def main() -> int:
                 fh.write(done.stdout)
             print(f"run {k} failed: its whole output is in {log}")
             return done.returncode
-    print(f"test suite, -n {args.workers}, {os.cpu_count()} cores: min {min(walls):.1f} s, "
+    which = "the README's run" if args.marker is None else f"-m {args.marker}"
+    print(f"test suite ({which}), -n {args.workers}, {os.cpu_count()} cores: min {min(walls):.1f} s, "
           f"median {statistics.median(walls):.1f} s, max {max(walls):.1f} s over {len(walls)} runs")
     return 0
 

@@ -16,6 +16,19 @@ from topto.paths.spline import SplinePath
 from topto.robots import PAPER_ACCELERATION
 
 
+def pytest_collection_modifyitems(config, items):
+    """Leave the slow end-to-end tests out of a run that names no marker (``-m``) and no test by
+    its id: ``-m slow`` runs them (CI does, .ci/run), ``-m ""`` runs everything."""
+    # -m given at all (even -m ""), or a test named by its id: the user chose.
+    if any(str(arg).startswith("-m") for arg in config.invocation_params.args) or \
+            any("::" in arg for arg in config.args):
+        return
+    slow = [item for item in items if item.get_closest_marker("slow")]
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [item for item in items if not item.get_closest_marker("slow")]
+
+
 @pytest.fixture(scope="session")
 def robot():
     from topto.robots.robot import load_robot

@@ -62,6 +62,7 @@ def test_holding_still_over_a_torque_limit_is_a_one_line_error(robot, line_path,
         run_baseline("dp-torque", line_path, weak, robot.model, (50, 50))
 
 
+@pytest.mark.slow
 def test_plan_reports_baselines_run_on_the_plant(tmp_path):
     """The paper's finding on MuJoCo with the default mismatch: toppra on the nominal model
     exceeds the measured limits; topto's final trajectory does not, and is within 1% of the

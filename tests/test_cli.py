@@ -344,6 +344,7 @@ def test_odd_waypoint_values_and_small_robots(tmp_path):
     _one_line_error(_plan("--mismatch", str(bad_profile), "--learner", "dp"), "payload must be a number in [0, 1000]")
 
 
+@pytest.mark.slow
 def test_headline_command_runs_both_steps(tmp_path):
     """`topto plan --plant mujoco --path cosine`: one line per run, the final table, a clean last run."""
     result = runner.invoke(app, ["plan", "--plant", "mujoco", "--path", "cosine", "--out", str(tmp_path)])

@@ -131,6 +131,7 @@ def _check_consistent(out: str, reference, at_least: int) -> int:
     return len(folders)
 
 
+@pytest.mark.slow
 def test_fifty_random_kills_lose_nothing_and_end_at_the_uninterrupted_result(tmp_path, reference):
     out = str(tmp_path / "run")
     fork = multiprocessing.get_context("fork")

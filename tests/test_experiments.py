@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from topto.app.cli import app
@@ -27,6 +28,7 @@ def test_compare_learners_over_seeds(tmp_path):
     assert (tmp_path / "compare.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_reproduce_writes_the_report_beside_the_papers_numbers(tmp_path):
     result = runner.invoke(app, ["reproduce", "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output

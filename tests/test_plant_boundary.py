@@ -93,6 +93,7 @@ def test_every_trajectory_a_plant_receives_is_within_the_kinematic_limits(regist
     assert max(max(r["velocity"], r["acceleration"]) for r in received) > 0.9
 
 
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(velocity=st.floats(0.05, 3.0), acceleration=st.floats(0.05, 3.0), n=st.integers(12, 60),
@@ -113,6 +114,7 @@ def test_random_limits_and_grids_never_send_anything_over_a_limit(registry, tmp_
     assert received
 
 
+@pytest.mark.slow
 def test_a_dense_cam_export_is_planned_within_the_limits_at_every_instant(tmp_path):
     """A smooth 5000-waypoint joint path, 6 decimals as a CAM export writes it: the curvature of
     its spline oscillates inside grid segments, and the learnt trajectory stays within the

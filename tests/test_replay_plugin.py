@@ -26,6 +26,7 @@ def topto(*args):
     return subprocess.run([sys.executable, "-m", "topto.app.cli", *args], capture_output=True, text=True, env=env)
 
 
+@pytest.mark.slow
 def test_plan_waits_for_each_log_and_resume_goes_on_to_a_violation_free_run(tmp_path):
     run = str(tmp_path / "run")
     first = topto("plan", "--plant", "replay", "--path", "line", "--learner", "dp", "--out", run)

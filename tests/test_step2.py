@@ -128,6 +128,7 @@ def test_the_relearn_starts_from_the_saved_state(tmp_path):
     assert all(r["episodes"] * 5 < step1 for r in records[1:]), (step1, [r["episodes"] for r in records])
 
 
+@pytest.mark.slow
 def test_seeded_loops_repeat(tmp_path):
     a = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path / "a"), max_interactions=5))
     b = plan(PlanConfig(path="line", plant="mujoco", learner="dp", out=str(tmp_path / "b"), max_interactions=5))

@@ -94,7 +94,7 @@ def test_with_the_nominal_prior_a_plant_equal_to_the_model_is_its_model(robot, l
 
 
 # The loop -----------------------------------------------------------------------------------------
-@pytest.mark.parametrize("prior", ["nominal", "none"])
+@pytest.mark.parametrize("prior", [pytest.param("nominal", marks=pytest.mark.slow), "none"])
 def test_the_loop_converges_under_an_unmodelled_payload(tmp_path, prior):
     """MuJoCo, closed loop, 3 kg payload on the line: transition marking ran 300 runs without
     converging; the torque map is violation-free within 4 runs, never 5% over a limit after the first
@@ -112,6 +112,7 @@ def test_the_loop_converges_under_an_unmodelled_payload(tmp_path, prior):
     assert final.s.size != result.problem.grid.n
 
 
+@pytest.mark.slow
 def test_a_resumed_torque_map_run_repeats_the_uninterrupted_one(tmp_path):
     """Cut after the first clean run, the resumed loop rebuilds the fitted plan from the runs on
     record and the improvement after the clean one, and runs what the uninterrupted loop ran."""
