@@ -235,17 +235,13 @@ class TorqueMapUpdate(Update):
         if self.improve_by <= 0:
             return None
         evidence, clean = self._evidence(history), history[-1].trajectory
-        candidates = [self._towards(evidence, clean)]
         try:
-            candidates.append(self._towards(evidence, clean, self._plan_on(evidence, history[-1])[1]))
+            resolved = [self._plan_on(evidence, history[-1])[1]]
         except LearningError:
-            pass                 # no motion on the re-solved rows: the other step may still be taken
-        found = [c for c in candidates if c is not None]
-        if not found:
-            return None
-        constraints, planned = min(found, key=lambda c: c[1].duration)
-        if planned.duration < clean.duration * (1.0 - self.improve_by):
-            return Change(constraints=constraints)
+            resolved = []        # no motion on the re-solved rows: the other step may still be taken
+        step = self._towards(evidence, clean, also=resolved)
+        if step is not None and step[1].duration < clean.duration * (1.0 - self.improve_by):
+            return Change(constraints=step[0])
         return None
 
     def constraints(self, history: Sequence[Run]) -> TorqueMapConstraints:
@@ -299,12 +295,12 @@ class TorqueMapUpdate(Update):
         return best
 
     def _towards(self, evidence: "_Evidence", clean: Trajectory,
-                 target: Trajectory | None = None) -> tuple[TorqueMapConstraints, Trajectory] | None:
-        """After the clean run of ``clean``: the law furthest from it towards ``target`` (by
-        default the plan solved with the margins at its states) whose torques, predicted sample
-        by sample with their own margins (:meth:`_excess`), go over the limits nowhere more than
-        the clean run's were predicted to near the same s (it measured clean there); None if no
-        step does.
+                 also: Sequence[Trajectory] = ()) -> tuple[TorqueMapConstraints, Trajectory] | None:
+        """After the clean run of ``clean``: the fastest of the laws furthest from it towards the
+        plan solved with the margins at its states, and towards each law of ``also``, whose
+        torques, predicted sample by sample with their own margins (:meth:`_excess`), go over
+        the limits nowhere more than the clean run's were predicted to near the same s (it
+        measured clean there); None if no step does.
 
         Placing the margins at a plan's own states by solving again need not settle: each solve
         goes where the fit has not been and is slowed there, and the margins only grow (on
@@ -324,18 +320,16 @@ class TorqueMapUpdate(Update):
         # is allowed there near it again; every margin point sees one of its samples.
         width = max(MISS_WINDOW, _transient_window(own[0], e.s))
         allowed = tuple(_window_extremes(own[0], side, e.s, width)[0] + 1e-3 for side in own[1:])
-        fast = target
-        if fast is None:
-            ref = _states_at(clean, e.s)
-            std = e.fit.predict(e.s, ref[0], ref[1])[1]
-            swing = self._transient_margins(e.loop, clean, e.s, e.measured, e.period)
-            try:
-                fast = time_optimal(self._rows_at(e, ref[0], std, swing), ctx.path)
-            except LearningError:
-                return None
-        if fast.duration >= clean.duration:
-            return None
-        return self._between(e, clean, fast, allowed)
+        ref = _states_at(clean, e.s)
+        std = e.fit.predict(e.s, ref[0], ref[1])[1]
+        swing = self._transient_margins(e.loop, clean, e.s, e.measured, e.period)
+        try:
+            targets = [time_optimal(self._rows_at(e, ref[0], std, swing), ctx.path), *also]
+        except LearningError:
+            targets = list(also)
+        steps = [self._between(e, clean, fast, allowed) for fast in targets if fast.duration < clean.duration]
+        found = [step for step in steps if step is not None]
+        return min(found, key=lambda step: step[1].duration) if found else None
 
     def _between(self, evidence: "_Evidence", clean: Trajectory, fast: Trajectory,
                  allowed) -> tuple[TorqueMapConstraints, Trajectory] | None:
