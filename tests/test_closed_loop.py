@@ -10,6 +10,7 @@ import pytest
 from topto.core.constraints import KinematicConstraints
 from topto.core.errors import ConfigError
 from topto.core.topp import kinematic_excess, row_excess, smoothed, time_optimal
+from topto.core.trajectory import Trajectory
 from topto.plants.mujoco_plant import MujocoPlant
 from topto.plants.pinocchio_plant import PinocchioPlant
 from topto.robots import PAPER_ACCELERATION
@@ -220,3 +221,69 @@ def test_the_fit_follows_friction_through_a_joints_reversal(robot, monkeypatch):
     sign_alone = missed_at_the_reversal()
     assert sign_alone > 0.06, sign_alone
     assert with_shapes < 0.5 * sign_alone, (with_shapes, sign_alone)
+
+
+def test_the_envelope_of_two_laws_is_the_faster_one_and_keeps_every_kinematic_row(robot, cosine_path):
+    """Where two feasible laws cross, a column is put in: between columns the envelope is one
+    law or the other, so it holds every row both hold (checked between the samples too)."""
+    from topto.updates.torque_map import _common_columns, _upper_envelope
+
+    kinematic = KinematicConstraints(cosine_path, robot.velocity, PAPER_ACCELERATION)
+
+    def halved(joint: int, points: int):
+        """The kinematic optimum at half one joint's acceleration limit: slow where that joint binds."""
+        limit = np.array(PAPER_ACCELERATION, dtype=float)
+        limit[joint] *= 0.5
+        return time_optimal(KinematicConstraints(cosine_path, robot.velocity, limit), cosine_path, points=points)
+
+    slow, fast = halved(0, 351), halved(2, 2001)
+    columns = _common_columns(slow.s, fast.s)
+    slow_x, fast_x = (np.interp(columns, law.s, law.sd ** 2) for law in (slow, fast))
+    ahead = fast_x - slow_x
+    assert (ahead > 1e-3).any() and (ahead < -1e-3).any()         # the two cross
+    merged, low, top = _upper_envelope(columns, slow_x, fast_x)
+    assert merged.size > columns.size
+    assert np.all(top >= low) and np.all(top >= np.interp(merged, columns, fast_x) - 1e-12)
+    envelope = Trajectory(cosine_path, merged, np.sqrt(top))
+    assert row_excess(kinematic, envelope) <= 1.0 + 1e-9
+    assert kinematic_excess(kinematic, envelope).max(initial=0.0) <= 1.0 + 1e-9
+    assert envelope.duration < min(fast.duration, slow.duration)
+
+
+def test_the_servos_answer_to_the_stop_is_no_margin_on_the_braking_into_it(robot, cosine_path, payload):
+    """The control sample at the end is at rest: the transient the loop predicts there, the
+    servo's answer to the last step of s̈ (0.40 of the wrist's limit under the payload, 0.04 in
+    the samples before), is checked on that sample alone, not held as margin on the motion."""
+    from topto.updates.base import UpdateContext
+    from topto.updates.torque_map import MARGIN_POINTS
+
+    plant, _, run = payload
+    update = TorqueMapUpdate()
+    update.prepare(UpdateContext(robot, cosine_path, robot.velocity, PAPER_ACCELERATION, PAPER_TORQUE))
+    loop = update._loop([run])
+    assert loop is not None
+    t, _, r = loop.transients(run.trajectory, plant.control_period)
+    assert t[-1] >= run.trajectory.duration > t[-2]
+    at_the_stop = np.abs(r[-1]) / PAPER_TORQUE
+    s = np.linspace(0.0, 1.0, MARGIN_POINTS)
+    nothing = (np.zeros((s.size, 6)), np.zeros((s.size, 6)))
+    up, down = update._transient_margins(loop, run.trajectory, s, nothing, plant.control_period)
+    last = np.maximum(up[-1], down[-1]) / PAPER_TORQUE
+    assert at_the_stop[4] > 0.2, at_the_stop
+    assert last[4] < 0.5 * at_the_stop[4], (last, at_the_stop)
+
+
+def test_a_miss_where_a_run_was_slow_sets_margins_only_near_where_it_was_measured():
+    """Each sample of a miss reaches the margin points within its own width (the s its reference
+    covers in :data:`~topto.updates.torque_map.MISS_TIME`), never more than the window."""
+    from topto.updates.torque_map import _window_extremes
+
+    s = np.linspace(0.0, 1.0, 2001)
+    at = np.array([0.5, 0.999])
+    values = np.array([[0.2], [-0.4]])
+    up, down = _window_extremes(at, values, s, 0.01, widths=np.array([0.01, 0.0006]))
+    assert up[np.abs(s - 0.5) <= 0.01].min() == 0.2 and up[np.abs(s - 0.5) > 0.0101].max() == 0.0
+    near = np.abs(s - 0.999) <= 0.0006
+    assert down[near].min() == 0.4 and down[~near].max() == 0.0
+    wide_up, wide_down = _window_extremes(at, values, s, 0.01)
+    assert wide_down[np.abs(s - 0.999) <= 0.01].min() == 0.4

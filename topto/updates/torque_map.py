@@ -30,9 +30,9 @@ tracking error, each plan is also solved averaged over ``smooth`` seconds in tim
 stepping and the servo's transients stay small, and the faster of the two plans is kept.
 Viscous friction is bounded as in :class:`~topto.baselines.model.TorqueConstraints` (tangent at
 the planned ṡ, chord to the kinematic maximum). After a clean run, the plan is also sought on
-the segment from that run towards the plan solved with the margins at its states, checked
-sample by sample (:meth:`TorqueMapUpdate._towards`): re-solving with the margins at each new
-plan's states only grows them. A speed-independent torque that alone exceeds a limit is
+the segment from that run towards the plan solved with the margins at its states (the faster
+of the two at each s), checked sample by sample (:meth:`TorqueMapUpdate._towards`): re-solving
+with the margins at each new plan's states only grows them. A speed-independent torque that alone exceeds a limit is
 reported at once (joint and s): no time law can follow that path.
 """
 
@@ -67,6 +67,10 @@ TRANSIENT_WINDOW = 1e-3
 #: set each point's margin [-] (what the loop misses is local: a Coulomb step at the start, 26% of
 #: an elbow's limit for 4 ms, held over 0.02 in s cost 2% in T).
 MISS_WINDOW = 0.01
+#: Time around each sample over which a miss of the closed loop sets margins [s]: the s its
+#: reference covers in that time, never more than :data:`MISS_WINDOW` (where a run was slow, a
+#: miss stays near where it was measured).
+MISS_TIME = 0.01
 #: Fraction of a predicted transient added to it as margin [-]: the inertia a few runs fit is off
 #: by 14–39% of its entries (cosine, 3 kg payload, two runs), and the next plan takes the whole
 #: margin it is given (0: three payload cases 1.5–5% over on the second and third plan; 0.15: 1–3%
@@ -327,20 +331,29 @@ class TorqueMapUpdate(Update):
             targets = [time_optimal(self._rows_at(e, ref[0], std, swing), ctx.path), *also]
         except LearningError:
             targets = list(also)
-        steps = [self._between(e, clean, fast, allowed) for fast in targets if fast.duration < clean.duration]
+        steps = [self._between(e, clean, fast, allowed, envelope) for fast in targets
+                 if fast.duration < clean.duration for envelope in (False, True)]
         found = [step for step in steps if step is not None]
         return min(found, key=lambda step: step[1].duration) if found else None
 
-    def _between(self, evidence: "_Evidence", clean: Trajectory, fast: Trajectory,
-                 allowed) -> tuple[TorqueMapConstraints, Trajectory] | None:
+    def _between(self, evidence: "_Evidence", clean: Trajectory, fast: Trajectory, allowed,
+                 envelope: bool = False) -> tuple[TorqueMapConstraints, Trajectory] | None:
         """The furthest step from ``clean`` towards ``fast`` (ṡ² mixed, to 1/2^:data:`BISECTIONS`)
         whose predicted excess at every control sample stays within ``allowed`` (upper and lower
         side, each ``(P, dof)`` on the margin points) there, with rows whose margins are placed
-        at its own states; None if no step does."""
+        at its own states; None if no step does.
+
+        With ``envelope``, towards the faster of the two at each s (:func:`_upper_envelope`): where
+        ``fast`` is the slower, its rows were solved with margins the clean run did not need
+        (pick-and-place: the faster plan braked into the stop 3 ms longer than the clean run);
+        without, a step also slows the law where the clean run was faster, which can be what
+        lets it go further elsewhere (cosine/``mild``: 1.1% faster than the envelope's step)."""
         ctx, e = self._ctx(), evidence
         columns = _common_columns(clean.s, fast.s)
         slow_x = np.interp(columns, clean.s, clean.sd ** 2)
         fast_x = np.interp(columns, fast.s, fast.sd ** 2)
+        if envelope:
+            columns, slow_x, fast_x = _upper_envelope(columns, slow_x, fast_x)
 
         def law(step: float) -> Trajectory:
             return Trajectory(ctx.path, columns, np.sqrt(np.maximum((1 - step) * slow_x + step * fast_x, 0.0)))
@@ -462,7 +475,14 @@ class TorqueMapUpdate(Update):
         predicted = loop.transients(trajectory, period)
         if predicted is None:
             return measured
-        _, at, r = predicted
+        t, at, r = predicted
+        # The margins bound motion: the sample at (or after) the end, at rest, is checked on its own
+        # (:meth:`_excess`). Its transient, the servo's answer to the last step of s̈ (0.28 of the
+        # wrist's limit on pick-and-place), held as margin over the last 0.001 in s, slowed the
+        # braking into the stop to half its s̈ and cost 1% in T. At rest the servo's lag holds
+        # part of the braking torque, which the rows bound.
+        moving = t < trajectory.duration
+        at, r = at[moving], r[moving]
         up, down = _window_extremes(at, r, s, _transient_window(at, s))
         return up * (1.0 + TRANSIENT_DOUBT), down * (1.0 + TRANSIENT_DOUBT)
 
@@ -499,20 +519,26 @@ class TorqueMapUpdate(Update):
         """What the closed loop's prediction missed on each of ``runs``, on each side, largest
         within :data:`MISS_WINDOW` of each point ``s``, each ``(P, dof)`` [N·m]; the measured
         residuals if it diverges on one of them."""
-        positions, misses = [], []
+        positions, misses, reach = [], [], []
         for run in runs:
             m = run.measurement
             predicted = loop.transients(run.trajectory, period)
             if predicted is None:
                 return measured
             t, _, r = predicted
-            ref = run.trajectory.at(m.t)
-            # At the measured instants (a plant's samples may start late or have gaps).
-            transient = _at_points(t, r, m.t)
+            # At the measured instants of the motion (a plant's samples may start late or have
+            # gaps; what it measured at rest after the end does not bound a motion).
+            moving = m.t < run.trajectory.duration
+            at_t = m.t[moving]
+            ref = run.trajectory.at(at_t)
+            transient = _at_points(t, r, at_t)
             expected = loop.need.predict(ref.s, ref.sd, ref.sdd, spread=False)[0] + transient
             positions.append(ref.s)
-            misses.append(m.tau - expected)
-        return _window_extremes(np.concatenate(positions), np.concatenate(misses), s, MISS_WINDOW)
+            reach.append(np.abs(ref.sd) * MISS_TIME + 0.5 * np.abs(ref.sdd) * MISS_TIME ** 2)
+            misses.append(m.tau[moving] - expected)
+        # Every sample reaches the margin points on either side of it.
+        widths = np.clip(np.concatenate(reach), (s[1] - s[0]) * (1 + 1e-9), MISS_WINDOW)
+        return _window_extremes(np.concatenate(positions), np.concatenate(misses), s, MISS_WINDOW, widths)
 
     def _residual_margins(self, fit: TorqueMap, samples: Samples, s: np.ndarray):
         """Largest residual of every run on each side of the fit within :data:`RESIDUAL_WINDOW` of
@@ -565,6 +591,25 @@ def _common_columns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return columns
 
 
+def _upper_envelope(columns: np.ndarray, slow: np.ndarray, fast: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                                       np.ndarray]:
+    """``(columns, slow, top)``: ``top`` is ṡ² of the faster of two laws at each s, ``slow`` and
+    ``fast`` (ṡ² on ``columns``, each linear in s between them), with a column where they cross.
+    Between the columns ``top`` is one of the two laws, so on every segment it holds whatever
+    rows of (s, ṡ, s̈) that law holds: the envelope of two feasible time laws is feasible."""
+    d = fast - slow
+    cross = np.flatnonzero(d[:-1] * d[1:] < 0)
+    at = columns[cross] + (columns[cross + 1] - columns[cross]) * d[cross] / (d[cross] - d[cross + 1])
+    merged = np.union1d(columns, at)
+
+    def x(values):
+        return np.interp(merged, columns, values)
+
+    slow_m, fast_m = x(slow), x(fast)
+    # At a crossing both laws have the same ṡ² (interpolation rounding aside).
+    return merged, slow_m, np.maximum(slow_m, fast_m)
+
+
 def _at_points(s: np.ndarray, table: np.ndarray, at: np.ndarray) -> np.ndarray:
     """``table`` ``(P, dof)`` on the increasing points ``s`` interpolated, column by column, at
     ``at``, ``(K, dof)``."""
@@ -592,16 +637,22 @@ def _transient_window(at: np.ndarray, s: np.ndarray) -> float:
     return max(TRANSIENT_WINDOW, 0.5 * float(gaps.max(initial=0.0)) * (1 + 1e-9), 0.5 * float(s[1] - s[0]))
 
 
-def _window_extremes(at: np.ndarray, values: np.ndarray, s: np.ndarray,
-                     half_width: float = RESIDUAL_WINDOW) -> tuple[np.ndarray, np.ndarray]:
+def _window_extremes(at: np.ndarray, values: np.ndarray, s: np.ndarray, half_width: float = RESIDUAL_WINDOW,
+                     widths: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Largest positive and largest negative (as a positive number) of ``values`` (K, dof) at the
-    path positions ``at`` within ``half_width`` of each point ``s``, each ``(P, dof)``."""
+    path positions ``at`` within ``half_width`` of each point ``s``, each ``(P, dof)``; with
+    ``widths`` (K,), each sample only within its own width (at most ``half_width``) of a point."""
     order = np.argsort(at, kind="stable")
-    values = values[order]
-    lo, hi = _windows(at[order], s, half_width)
+    at, values = at[order], values[order]
+    widths = None if widths is None else widths[order]
+    lo, hi = _windows(at, s, half_width)
     up, down = np.zeros((s.size, values.shape[1])), np.zeros((s.size, values.shape[1]))
     for k in np.flatnonzero(hi > lo):
         window = values[lo[k]:hi[k]]
+        if widths is not None:
+            window = window[np.abs(at[lo[k]:hi[k]] - s[k]) <= widths[lo[k]:hi[k]]]
+            if window.size == 0:
+                continue
         up[k] = np.maximum(window.max(axis=0), 0.0)
         down[k] = np.maximum(-window.min(axis=0), 0.0)
     return up, down
