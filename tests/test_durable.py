@@ -411,6 +411,13 @@ def test_an_edited_plan_json_is_refused_on_resume(tmp_path, reference, key, valu
     with pytest.raises(ConfigError, match="plan.json was edited after the run started") as info:
         resume_config(out)
     assert "\n" not in str(info.value)
+    # The digest taken out with the edit is refused too.
+    del record["config_digest"]
+    with open(os.path.join(out, "plan.json"), "w", encoding="utf-8") as fh:
+        json.dump(record, fh)
+    with pytest.raises(ConfigError, match="has no configuration digest") as info:
+        resume_config(out)
+    assert "\n" not in str(info.value)
 
 
 def test_a_step_1_of_another_learner_copied_in_is_refused(tmp_path, reference):

@@ -78,6 +78,15 @@ def refuse_another_run(out: str, record: dict) -> None:
                           f"choose another --out, or continue that run with --resume {out}")
 
 
+def _written_since_digests(version) -> bool:
+    """A ``topto_version`` of 0.2 or later (the records with a configuration digest)."""
+    parts = str(version).split(".")[:2]
+    try:
+        return tuple(int(p) for p in parts) >= (0, 2)
+    except ValueError:
+        return True         # an unreadable version: not one of the old releases either
+
+
 def resume_config(run_dir: str) -> PlanConfig:
     """The configuration recorded in ``run_dir`` (by an earlier ``plan``), to run it again there.
 
@@ -99,7 +108,12 @@ def resume_config(run_dir: str) -> PlanConfig:
     if schema != PLAN_SCHEMA:
         raise ConfigError(f"--resume {run_dir}: written by topto {record.get('topto_version', '?')} "
                           f"(schema {schema}); this topto reads schema {PLAN_SCHEMA}")
-    # Written by topto 0.2 and later: the configuration must be the one the runs were made with.
+    # Written by topto 0.2 and later: the configuration must be the one the runs were made with,
+    # and a record of this topto without its digest is one whose digest was taken out.
+    if "config_digest" not in record and _written_since_digests(record.get("topto_version")):
+        raise ConfigError(f"--resume {run_dir}: {PLAN_FILE} has no configuration digest, which topto "
+                          f"{record.get('topto_version')} writes: it was edited after the run started; start a "
+                          f"new run with another --out")
     if "config_digest" in record and record["config_digest"] != config_digest(fields):
         raise ConfigError(f"--resume {run_dir}: {PLAN_FILE} was edited after the run started (its configuration "
                           f"no longer matches its digest); continue with the recorded configuration, or start a "
