@@ -5,6 +5,7 @@ of shape is dropped), and a run directory whose figures cannot be written."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 
 import numpy as np
@@ -43,6 +44,19 @@ def test_a_deep_waypoint_file(tmp_path):
     path = tmp_path / "deep.json"
     path.write_text("[" * DEEP)
     _one_line(_topto("plan", "--path", str(path), "--out", str(tmp_path / "o")), "deep.json", "nested too deeply")
+
+
+def test_a_refused_plan_leaves_no_folder_behind(tmp_path, monkeypatch):
+    """Without --out, the refused plan takes back the ``runs/plan-<time>/`` it made and the
+    ``runs/`` it made for it; a ``runs/`` the user had stays."""
+    path = tmp_path / "deep.json"
+    path.write_text("[" * DEEP)
+    monkeypatch.chdir(tmp_path)
+    _one_line(_topto("plan", "--path", "deep.json"), "deep.json", "nested too deeply")
+    assert sorted(os.listdir(tmp_path)) == ["deep.json"]
+    (tmp_path / "runs").mkdir()
+    _one_line(_topto("plan", "--path", "deep.json"), "deep.json", "nested too deeply")
+    assert os.listdir(tmp_path / "runs") == []
 
 
 @pytest.mark.parametrize("name, option", [("plan.toml", "--config"), ("profile.toml", "--mismatch")])

@@ -79,6 +79,8 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
     say = stage or (lambda message: None)
     checked = preflight(config, registry)
     made = not resume and (config.out is None or not os.path.exists(config.out))
+    # The default folder's parent too, when this plan is the one that makes it.
+    made_base = config.out is None and not os.path.exists("runs")
     out = prepare_out(config.out)
     held = lock(out)            # two processes never write one run directory
     try:
@@ -159,15 +161,18 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         held.close()
         failed = sys.exc_info()[1]
         if made and isinstance(failed, ToptoError) and not isinstance(failed, (Interrupted, MeasurementPending)):
-            _drop_if_empty(out)
+            _drop_if_empty(out, made_base)
 
 
-def _drop_if_empty(out: str) -> None:
+def _drop_if_empty(out: str, base: bool = False) -> None:
     """Remove a run directory this plan made when it failed before recording anything (only its
-    lock and configuration in it): a bad input leaves no empty ``runs/plan-<time>/`` behind."""
+    lock and configuration in it): a bad input leaves no empty ``runs/plan-<time>/`` behind, nor
+    the ``runs/`` it made for it (``base``)."""
     try:
         if set(os.listdir(out)) <= {".topto.lock", PLAN_FILE}:
             shutil.rmtree(out)
+            if base:
+                os.rmdir(os.path.dirname(out))      # only if empty: another plan may have begun in it
     except OSError:
         pass                    # left as it is: it holds nothing
 
