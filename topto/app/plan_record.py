@@ -79,7 +79,10 @@ def refuse_another_run(out: str, record: dict) -> None:
 
 
 def _written_since_digests(version) -> bool:
-    """A ``topto_version`` of 0.2 or later (the records with a configuration digest)."""
+    """A ``topto_version`` of 0.2 or later (the records with a configuration digest); a record
+    that names no version is read field by field, as the oldest ones are."""
+    if version is None:
+        return False
     parts = str(version).split(".")[:2]
     try:
         return tuple(int(p) for p in parts) >= (0, 2)
