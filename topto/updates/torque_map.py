@@ -179,7 +179,9 @@ class TorqueMapUpdate(Update):
         prior: ``none`` (model-free) or ``nominal`` (the nominal model is the fit's prior mean).
         confidence: Standard deviations of the fit kept as margin [-].
         improve: After a clean run, plan again with what it measured while that is predicted
-            faster by more than this fraction [-] (0: stop at the first clean run).
+            faster by more than this fraction [-] (0: stop at the first clean run). Each such
+            run is checked sample by sample before it is sent; at 0.3% rather than 0.5% issue
+            16's benchmark took 14 runs more over 72 cases, each 0.3–0.7% faster, all clean.
         smooth: Window each plan is also tried averaged over in time [s] (0: none), the faster
             plan kept, where the runs measured a tracking error (a plant that tracks exactly
             has no transients to spare).
@@ -190,7 +192,7 @@ class TorqueMapUpdate(Update):
     name = "torque-map"
     continuous = True
 
-    def __init__(self, prior: str = "none", confidence: float = 2.0, improve: float = 0.005,
+    def __init__(self, prior: str = "none", confidence: float = 2.0, improve: float = 0.003,
                  smooth: float = SMOOTH, transients: bool = True):
         if prior not in PRIORS:
             raise ConfigError(f"update torque-map: prior must be one of {', '.join(PRIORS)}, got {prior!r}")
