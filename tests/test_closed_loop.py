@@ -287,3 +287,25 @@ def test_a_miss_where_a_run_was_slow_sets_margins_only_near_where_it_was_measure
     assert down[near].min() == 0.4 and down[~near].max() == 0.0
     wide_up, wide_down = _window_extremes(at, values, s, 0.01)
     assert wide_down[np.abs(s - 0.999) <= 0.01].min() == 0.4
+
+
+@pytest.mark.slow
+def test_a_plan_whose_stop_is_predicted_over_a_limit_keeps_the_stops_transient_in_its_margins(robot, tmp_path):
+    """A plan after a violating run is not checked sample by sample: where its sample at rest
+    after the end is predicted over a limit (the cosine's first fitted plan under the 3 kg
+    payload, model-free), the plan kept is solved with that sample's transient in the margins at
+    the path's end, and its own stop is then predicted inside."""
+    from topto.app.plan import PlanConfig, plan
+    from topto.updates.base import UpdateContext
+
+    first = plan(PlanConfig(path="cosine", plant="mujoco", mismatch="payload", max_interactions=1,
+                            out=str(tmp_path / "run")))
+    run = first.interactions[0]
+    update = TorqueMapUpdate()
+    update.prepare(UpdateContext(robot, first.path, robot.velocity, PAPER_ACCELERATION, PAPER_TORQUE))
+    evidence = update._evidence([run])
+    plain = update._plan_on(evidence, run)[1]
+    assert update._over_at_rest(evidence, plain)
+    plan_kept = update._rows_and_plan([run])[1]
+    assert not update._over_at_rest(evidence, plan_kept)
+    assert plan_kept.duration > plain.duration

@@ -255,8 +255,25 @@ class TorqueMapUpdate(Update):
         return self._rows_and_plan(history)[0]
 
     def _rows_and_plan(self, history: Sequence[Run]) -> tuple[TorqueMapConstraints, Trajectory]:
-        """The rows after ``history`` and the continuous plan on them (solved while placing the margins)."""
-        return self._plan_on(self._evidence(history), history[-1])
+        """The rows after ``history`` and the continuous plan on them (solved while placing the
+        margins); where that plan's sample at rest after its end is predicted over a limit, the
+        plan whose margins at the path's end also hold that sample's transient."""
+        evidence = self._evidence(history)
+        result = self._plan_on(evidence, history[-1])
+        if self._over_at_rest(evidence, result[1]):
+            result = self._plan_on(evidence, history[-1], at_rest=True)
+        return result
+
+    def _over_at_rest(self, evidence: "_Evidence", law: Trajectory) -> bool:
+        """Whether the control samples of ``law`` at rest after its end (:meth:`_excess`: the map's
+        mean there, the servo's answer to the last step of s̈, its doubt, σ and the misses) are
+        predicted over a limit. The rows bound the motion only; a plan after a violating run is
+        not checked sample by sample, so its stop is checked here."""
+        excess = self._excess(evidence, law)
+        if excess is None:
+            return False
+        rest = np.arange(excess[0].size) * evidence.period >= law.duration
+        return bool(rest.any() and max(excess[1][rest].max(), excess[2][rest].max()) > 0.0)
 
     def _evidence(self, history: Sequence[Run]) -> "_Evidence":
         """What the runs of ``history`` tell: the fit, the closed loop and the margins they measured."""
@@ -282,14 +299,15 @@ class TorqueMapUpdate(Update):
         windows = sorted({0.0, self.smooth}) if tracking_error(samples, ctx.path) else [0.0]
         return _Evidence(fit, loop, s, (up, down), measured, period, windows)
 
-    def _plan_on(self, evidence: "_Evidence", newest: Run) -> tuple[TorqueMapConstraints, Trajectory]:
+    def _plan_on(self, evidence: "_Evidence", newest: Run,
+                 at_rest: bool = False) -> tuple[TorqueMapConstraints, Trajectory]:
         """The fastest of the plans averaged over each of the evidence's windows (:meth:`_margin_plan`)."""
         e = evidence
         best, failure = None, None
         for window in e.windows:
             try:
                 result = self._margin_plan(e.fit, e.loop, newest.trajectory, e.s, e.misses, e.measured, e.period,
-                                           window)
+                                           window, at_rest)
             except LearningError as exc:
                 failure = exc
                 continue
@@ -416,7 +434,8 @@ class TorqueMapUpdate(Update):
         return ref.s, up / ctx.torque - 1.0, down / ctx.torque - 1.0
 
     def _margin_plan(self, fit: TorqueMap, loop: ClosedLoop | None, reference: Trajectory, s: np.ndarray,
-                     misses, measured, period: float, window: float) -> tuple[TorqueMapConstraints, Trajectory]:
+                     misses, measured, period: float, window: float,
+                     at_rest: bool = False) -> tuple[TorqueMapConstraints, Trajectory]:
         """The rows and their plan averaged over ``window`` seconds, with margins placed at the
         plan's own states: ``confidence`` × σ of the fit, the predicted transient and ``misses``
         (what the prediction missed on the runs and on the newest plan before it ran, or the
@@ -435,7 +454,7 @@ class TorqueMapUpdate(Update):
             # The first solve has no plan of its own yet (the newest run's transients are not
             # the next plan's); its transients come in from the second.
             at_up, at_down = (np.zeros_like(std), np.zeros_like(std)) if constraints is None else \
-                self._transient_margins(loop, reference, s, measured, period)
+                self._transient_margins(loop, reference, s, measured, period, at_rest)
             tolerance = 1e-3 * ctx.torque
             if constraints is not None and np.all(here <= std * (1 + 1e-3) + 1e-9 * ctx.torque) and \
                     np.all(at_up <= swing_up + tolerance) and np.all(at_down <= swing_down + tolerance):
@@ -466,7 +485,7 @@ class TorqueMapUpdate(Update):
         return constraints, plan
 
     def _transient_margins(self, loop: ClosedLoop | None, trajectory: Trajectory, s: np.ndarray, measured,
-                           period: float):
+                           period: float, at_rest: bool = False):
         """The servo's transient the closed loop predicts for ``trajectory`` on each side of the
         map, the largest between each point ``s`` and its neighbours (:func:`_transient_window`),
         × (1 + :data:`TRANSIENT_DOUBT`); with no loop none (the residuals measured are then in
@@ -481,9 +500,9 @@ class TorqueMapUpdate(Update):
         # The margins bound motion: the sample at (or after) the end, at rest, is checked on its own
         # (:meth:`_excess`). Its transient, the servo's answer to the last step of s̈ (0.28 of the
         # wrist's limit on pick-and-place), held as margin over the last 0.001 in s, slowed the
-        # braking into the stop to half its s̈ and cost 1% in T. At rest the servo's lag holds
-        # part of the braking torque, which the rows bound.
-        moving = t < trajectory.duration
+        # braking into the stop to half its s̈ and cost 1% in T. With ``at_rest`` (the stop was
+        # predicted over a limit, :meth:`_over_at_rest`) it is held there as before.
+        moving = t < trajectory.duration if not at_rest else np.ones(t.size, dtype=bool)
         at, r = at[moving], r[moving]
         up, down = _window_extremes(at, r, s, _transient_window(at, s))
         return up * (1.0 + TRANSIENT_DOUBT), down * (1.0 + TRANSIENT_DOUBT)
