@@ -248,6 +248,12 @@ def test_the_envelope_of_two_laws_is_the_faster_one_and_keeps_every_kinematic_ro
     assert row_excess(kinematic, envelope) <= 1.0 + 1e-9
     assert kinematic_excess(kinematic, envelope).max(initial=0.0) <= 1.0 + 1e-9
     assert envelope.duration < min(fast.duration, slow.duration)
+    # Two laws that meet at a column up to rounding get no column one ulp from it.
+    c = np.linspace(0.0, 1.0, 2001)
+    low_x, high_x = 100 - 40 * (c - 0.5), 100 - 200 * (c - 0.5)
+    high_x[1000] += 2.8e-14
+    merged, _, _ = _upper_envelope(c, low_x, high_x)
+    assert np.diff(merged).min() > 1e-9
 
 
 def test_the_servos_answer_to_the_stop_is_no_margin_on_the_braking_into_it(robot, cosine_path, payload):

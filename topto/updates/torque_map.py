@@ -621,7 +621,10 @@ def _upper_envelope(columns: np.ndarray, slow: np.ndarray, fast: np.ndarray) -> 
     d = fast - slow
     cross = np.flatnonzero(d[:-1] * d[1:] < 0)
     at = columns[cross] + (columns[cross + 1] - columns[cross]) * d[cross] / (d[cross] - d[cross + 1])
-    merged = np.union1d(columns, at)
+    # A crossing at a column up to rounding is that column (a segment 1e-16 long has an s̈ of
+    # rounding noise, as in :func:`_common_columns`).
+    gap = np.minimum(at - columns[cross], columns[cross + 1] - at)
+    merged = np.union1d(columns, at[gap > 1e-12])
 
     def x(values):
         return np.interp(merged, columns, values)
