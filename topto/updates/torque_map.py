@@ -502,8 +502,9 @@ class TorqueMapUpdate(Update):
         # wrist's limit on pick-and-place), held as margin over the last 0.001 in s, slowed the
         # braking into the stop to half its s̈ and cost 1% in T. With ``at_rest`` (the stop was
         # predicted over a limit, :meth:`_over_at_rest`) it is held there as before.
-        moving = t < trajectory.duration if not at_rest else np.ones(t.size, dtype=bool)
-        at, r = at[moving], r[moving]
+        if not at_rest:
+            moving = t < trajectory.duration
+            at, r = at[moving], r[moving]
         up, down = _window_extremes(at, r, s, _transient_window(at, s))
         return up * (1.0 + TRANSIENT_DOUBT), down * (1.0 + TRANSIENT_DOUBT)
 
