@@ -123,3 +123,41 @@ def test_bad_parameters_are_refused():
         ToptoSarsaLearner(alpha=1.5)
     with pytest.raises(ConfigError):
         ToptoSarsaLearner(max_episodes=0)
+
+
+_NO_COMPILE_AFTER_WARM_UP = """
+import numpy as np
+from topto.core.constraints import KinematicConstraints
+from topto.core.problem import build_problem
+from topto.learners import _kernels as K
+from topto.learners.dp import DPLearner
+from topto.learners.sarsa import SarsaLearner
+from topto.learners.topto_sarsa import ToptoSarsaLearner
+from topto.learners.topto_sarsa_plus import ToptoSarsaPlusLearner
+from topto.paths.spline import SplinePath
+
+K.warm_up()
+kernels = {name: f for name, f in vars(K).items() if hasattr(f, "signatures")}
+before = {name: len(f.signatures) for name, f in kernels.items()}
+s = np.linspace(0.0, 1.0, 41)
+q = np.column_stack([0.8 * np.sin(2.5 * s), 0.5 * (s - 0.4) ** 2])
+problem = build_problem(KinematicConstraints(SplinePath(s, q, ["a", "b"]), [2.0, 2.0], [10.0, 8.0]), 30, 20)
+for learner in (DPLearner(), SarsaLearner(max_episodes=50), ToptoSarsaLearner(max_episodes=50),
+                ToptoSarsaPlusLearner()):
+    try:
+        learner.learn(problem)
+    except Exception:
+        pass                                # a capped SARSA: only the kernels' types matter here
+print({name: len(f.signatures) - before[name] for name, f in kernels.items() if len(f.signatures) > before[name]})
+"""
+
+
+def test_learning_after_the_warm_up_compiles_nothing():
+    """Every kernel a learner calls on a real (read-only) problem was compiled by ``warm_up``:
+    otherwise numba compiles inside the reported learning time (0.8 s of it on a fresh install)."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", _NO_COMPILE_AFTER_WARM_UP], capture_output=True, text=True,
+                          check=True)
+    assert done.stdout.strip() == "{}", done.stdout

@@ -176,8 +176,7 @@ class ConstraintSet(abc.ABC):
             rows = self.rows(np.clip(s_pts, 0.0, 1.0))
             shape = (seg.size, count, rows.a.shape[1])
             lo[k0:k0 + seg.size], hi[k0:k0 + seg.size] = action_ranges(
-                rows.a.reshape(shape), rows.b.reshape(shape),
-                rows.lower.reshape(shape), rows.upper.reshape(shape),
+                *(_kernel_input(x.reshape(shape)) for x in (rows.a, rows.b, rows.lower, rows.upper)),
                 lam, grid.sd, grid.ds)
         return lo, hi
 
@@ -258,3 +257,13 @@ class KinematicConstraints(ConstraintSet):
             lower=np.hstack([-acc, np.full((k, n), -np.inf)]),
             upper=np.hstack([acc, vel2]),
         )
+
+
+def _kernel_input(x: np.ndarray) -> np.ndarray:
+    """``x`` C-contiguous and read-only, the one array type the kernel is compiled for in advance
+    (numba compiles again for each layout and write flag; a set's rows may come as views)."""
+    x = np.ascontiguousarray(x)
+    if x.flags.writeable:
+        x = x.copy()
+        x.setflags(write=False)
+    return x

@@ -389,21 +389,33 @@ def greedy_viable(lo, hi, feasible, top, dead, path):
     return True, n - 1, failures
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """``a`` read-only, as a :class:`~topto.core.problem.PhaseProblem` holds its arrays."""
+    a.setflags(write=False)
+    return a
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel on a tiny problem.
 
     Called before learning is timed, so that learning times exclude numba's
-    compilation (seconds on a fresh install, ~0.2 s from the cache).
+    compilation (seconds on a fresh install, ~0.2 s from the cache). numba compiles
+    once per argument type, and an array's type includes whether it is read-only: the
+    arrays a problem holds (grid, action table, feasible states, constraint rows) are
+    frozen, so they are frozen here too, or the first real call compiles again inside
+    the learning time (0.8 s of "step 1: learning time" on a fresh install).
     """
     n, m = 4, 3
     lam = np.linspace(0.0, 1.0, 3)
     rows = np.zeros((n - 1, lam.size, 2))
-    action_ranges(rows + 1.0, rows, rows - 1.0, rows + 1.0, lam, np.linspace(0.0, 1.0, m), 1.0 / 3)
-    lo = np.zeros((n - 1, m), np.int32)
-    hi = np.full((n - 1, m), m - 1, np.int32)
-    feasible = np.ones((n, m), np.bool_)
-    sd = np.linspace(0.0, 1.0, m)
+    sd = _frozen(np.linspace(0.0, 1.0, m))
+    action_ranges(_frozen(rows + 1.0), _frozen(rows.copy()), _frozen(rows - 1.0), _frozen(rows + 1.0),
+                  lam, sd, 1.0 / 3)
+    lo = _frozen(np.zeros((n - 1, m), np.int32))
+    hi = _frozen(np.full((n - 1, m), m - 1, np.int32))
+    feasible = _frozen(np.ones((n, m), np.bool_))
     dp_solve(lo, hi, feasible, sd, 1.0 / 3)
+    _forward_reach(lo, hi, feasible)
     greedy_viable(lo, hi, feasible, hi.copy(), np.zeros((n, m), np.bool_), np.zeros(n, np.int32))
     offsets, blk = make_blocks(lo, hi)
     set_feasible(offsets, blk, feasible)
