@@ -175,9 +175,8 @@ class ConstraintSet(abc.ABC):
             s_pts = (grid.s[seg, None] + lam[None, :] * grid.ds).ravel()
             rows = self.rows(np.clip(s_pts, 0.0, 1.0))
             shape = (seg.size, count, rows.a.shape[1])
-            lo[k0:k0 + seg.size], hi[k0:k0 + seg.size] = action_ranges(
-                *(_kernel_input(x.reshape(shape)) for x in (rows.a, rows.b, rows.lower, rows.upper)),
-                lam, grid.sd, grid.ds)
+            a, b, lower, upper = (_kernel_input(x.reshape(shape)) for x in (rows.a, rows.b, rows.lower, rows.upper))
+            lo[k0:k0 + seg.size], hi[k0:k0 + seg.size] = action_ranges(a, b, lower, upper, lam, grid.sd, grid.ds)
         return lo, hi
 
 
