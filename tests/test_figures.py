@@ -57,3 +57,69 @@ def test_report_redraws_from_the_directory(run_dir):
 def test_report_of_a_folder_that_is_no_run_is_a_one_line_error(tmp_path):
     result = runner.invoke(app, ["report", str(tmp_path)])
     assert result.exit_code == 2 and "is not a run directory (no summary.json)" in result.stderr
+
+
+def test_report_writes_the_motion_page_and_report_html(run_dir):
+    summary = json.loads((run_dir / "summary.json").read_text())
+    text = (run_dir / "report.html").read_text(encoding="utf-8")
+    assert f"{summary['final']['T']:.4f} s" in text and 'src="motion.html"' in text
+    assert all(f'src="{name}"' in text for name in FIGURES)
+    motion = (run_dir / "motion.html").read_text(encoding="utf-8")
+    assert f"run {summary['interactions'][-1]['k']}" in motion and "joint6" in motion
+
+
+def _figure_parts(run_dir):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from topto.app import figures
+
+    summary = json.loads((run_dir / "summary.json").read_text())
+    runs = summary["interactions"]
+    folders = [os.path.join(run_dir, "interactions", f"{r['k']:03d}") for r in runs]
+    return plt, figures, summary, runs, folders
+
+
+def test_run_axes_are_whole_numbers_and_T_has_no_offset(run_dir):
+    plt, figures, summary, runs, _ = _figure_parts(run_dir)
+    # Close times: the default formatter would write them as an offset "+9.93e-1" and 0.0001 steps.
+    close = [dict(r, T=0.9930 + 1e-5 * n) for n, r in enumerate(runs)]
+    fig = figures._loop(plt, close, "test")
+    fig.canvas.draw()
+    top, mid, low = fig.axes
+    ticks = [t for t in low.get_xticks() if low.get_xlim()[0] <= t <= low.get_xlim()[1]]
+    assert ticks and all(float(t).is_integer() for t in ticks)
+    assert all(ax.yaxis.get_offset_text().get_text() == "" for ax in (top, mid))
+    plt.close(fig)
+
+
+def test_torques_mark_every_sample_over_a_limit(run_dir):
+    plt, figures, summary, runs, folders = _figure_parts(run_dir)
+    fig = figures._torques(plt, summary, runs, folders, {})
+    limits = summary["limits"]["torque"]
+    step1 = figures.read_table(os.path.join(folders[0], "measurement.csv"))
+    over = sum(int((abs(step1[f"tau_{j}"]) > lim).sum()) for j, lim in zip(summary["joint_names"], limits, strict=True))
+    assert over > 0, "the line's step 1 is over a limit under the default mismatch"
+    joints = len(summary["joint_names"])
+    marked = sum(len(c.get_offsets()) for ax in fig.axes[:joints * 2:2] for c in ax.collections)
+    assert marked == over
+    assert fig.axes[-2].get_title().startswith("zoom: ")        # the last row zooms on the worst joint
+    plt.close(fig)
+
+
+def test_convergence_shows_episodes_or_else_the_loop(run_dir):
+    """An episodic learner's step 1 is a cloud of episodes; a one-pass learner (dp, topto-sarsa-plus)
+    has one row of history, which as an episode plot is a single dot: the loop is shown instead."""
+    plt, figures, summary, runs, _ = _figure_parts(run_dir)
+    history = figures.read_table(os.path.join(run_dir, "learning_history.csv"))
+    episodic = figures._convergence(plt, summary, history, runs)
+    assert len(episodic.axes) == 1 and episodic.axes[0].get_xlabel() == "episode"
+    one_row = {name: column[-1:] for name, column in history.items()}
+    for seen in (one_row, None):                         # topto-sarsa-plus's one row; dp writes none
+        loop = figures._convergence(plt, dict(summary, learner="one-pass"), seen, runs)
+        assert len(loop.axes) == 3 and "one-pass records one result" in loop.axes[0].get_title()
+        assert len(loop.axes[0].lines[0].get_xdata()) == len(runs)
+        plt.close(loop)
+    plt.close(episodic)

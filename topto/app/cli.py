@@ -140,10 +140,10 @@ def plan(**given):
         result = run_plan(config, progress=progress, stage=stage, on_interaction=interaction,
                           resume=resume is not None)
         if figures:
-            from topto.app.figures import draw_figures
+            from topto.app.run_report import write_report
 
-            bar.update(task, description="drawing the figures", completed=0, total=None)
-            draw_figures(result.run_dir)
+            bar.update(task, description="drawing the figures and the report", completed=0, total=None)
+            write_report(result.run_dir)
     if as_json:
         out.print(json.dumps(result.summary, indent=2), markup=False)
     else:
@@ -346,15 +346,16 @@ def sweep_report(out_dir: str = typer.Argument(..., help="The folder of a topto 
 @app.command()
 @reports_errors
 def report(run_dir: str = typer.Argument(..., help="A run directory of topto plan.")):
-    """Draw the figures of a run directory again (phase plane, torques, convergence, interactions)."""
-    from topto.app.figures import draw_figures
+    """Draw a run directory's figures again (phase plane, torques, convergence, interactions), its
+    3-D motion page (motion.html) and report.html."""
+    from topto.app.run_report import write_report
     from topto.core.errors import first_line
     from topto.runs.checkpoint import check_run_dir
 
     if os.path.isdir(run_dir):
         check_run_dir(run_dir)     # a run directory from elsewhere: refuse files that could run code
     try:
-        files = draw_figures(run_dir)
+        files = write_report(run_dir)
     except (ValueError, KeyError, TypeError, IndexError, AttributeError, RecursionError) as exc:
         # A run directory holds topto's own files; one cut short or edited by hand (summary.json
         # not JSON, a key or a column missing) is answered in one line, not from deep in the drawing.

@@ -83,19 +83,34 @@ def _draw_compare(out: str, histories: dict, best: float, path: str) -> str:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    from topto.app.figures import integer_axis
+
+    markers = "os^vDP*Xh<>"
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    seeds = 0
     for colour, (name, runs) in enumerate(histories.items()):
+        seeds = max(seeds, len(runs))
         for k, history in enumerate(runs):
             if history.size:
-                ax.plot(history[:, 0], history[:, 1], ".", ms=2, alpha=0.6, color=f"C{colour}",
-                        label=f"{name} ({len(runs)} seeds)" if k == 0 else None)
+                ax.plot(history[:, 0], history[:, 1], markers[k % len(markers)], ms=2.5, alpha=0.6,
+                        color=f"C{colour}", label=f"{name} ({len(runs)} seeds)" if k == 0 else None)
     ax.axhline(best, color="k", lw=0.8, ls=":", label=f"grid optimum (dp), T = {best:.4f} s")
     ax.set_xlabel("episode")
+    integer_axis(ax.xaxis)
     ax.set_yscale("log")
+    # Log ticks at 1, 2, 5 × 10ⁿ written as plain numbers ("0.5", "2"), not "6×10⁰".
+    ax.yaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.yaxis.set_minor_formatter(NullFormatter())
     ax.set_ylabel("trajectory time of successful episodes [s]")
     ax.set_title(f"{path}: learners over seeds (paper Fig. 7)")
-    ax.legend(fontsize=8)
+    handles, _ = ax.get_legend_handles_labels()
+    handles += [Line2D([], [], ls="", marker=markers[k % len(markers)], color="0.4", label=f"seed {k}")
+                for k in range(seeds)]
+    ax.legend(handles=handles, fontsize=7, ncol=2, loc="upper right")
     target = os.path.join(out, "compare.png")
     fig.tight_layout()
     fig.savefig(target, dpi=110)
@@ -107,7 +122,7 @@ def reproduce(out: str = os.path.join("runs", "reproduce"), seed: int = 0, regis
     """Both paper cases on MuJoCo with the ``mild`` mismatch (where the paper's marking converges;
     under ``default`` it does not, see docs/method.md), with NI-like, toppra and the verified
     oracle; writes ``out/report.md`` (the paper's table beside topto's) and each case's figures."""
-    from topto.app.figures import draw_figures
+    from topto.app.run_report import write_report
 
     say = stage or (lambda message: None)
     results = {}
@@ -122,7 +137,7 @@ def reproduce(out: str = os.path.join("runs", "reproduce"), seed: int = 0, regis
                                  learner="topto-sarsa", update="paper",
                                  baselines=["ni", "toppra", "oracle-verified"], out=folder),
                       registry=registry, stage=stage, resume=os.path.isfile(os.path.join(folder, "plan.json")))
-        draw_figures(result.run_dir)
+        write_report(result.run_dir, registry=registry)
         results[case] = (result.summary, time.perf_counter() - t0)
     report = _report(results)
     target = os.path.join(out, "report.md")

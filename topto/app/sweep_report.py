@@ -6,6 +6,7 @@ import os
 import statistics
 from collections import defaultdict
 
+from topto.app.figures import integer_axis, plain_axis
 from topto.app.sweep import FINISHED, read_results
 from topto.core.errors import ConfigError
 
@@ -68,7 +69,9 @@ def sweep_report(out: str) -> list[str]:
         if pts:
             ax.scatter(*zip(*pts, strict=False), label=f"{learner} / {marking}", s=18)
     ax.set_xlabel("runs on the plant")
+    integer_axis(ax.xaxis)
     ax.set_ylabel("final T [s]")
+    plain_axis(ax.yaxis)
     ax.set_title("Final trajectory time against runs on the plant")
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -87,6 +90,7 @@ def sweep_report(out: str) -> list[str]:
         ax.boxplot(data)
         ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=7)
     ax.set_ylabel("final T / step-1 T")
+    plain_axis(ax.yaxis)
     ax.set_title("Spread over seeds, paths and profiles")
     fig.tight_layout()
     files.append(os.path.join(out, "T_final_box.png"))

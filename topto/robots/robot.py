@@ -6,6 +6,7 @@ Pinocchio is imported here only, and only when a robot is loaded.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -13,7 +14,25 @@ from topto.core.cio import c_output_silenced
 from topto.core.errors import RobotError, first_line, read_text
 from topto.robots import RobotSpec, builtin_robot, resolve_package_uris
 
-__all__ = ["Robot", "load_robot", "IKFailure", "inverse_dynamics", "path_torque_terms"]
+__all__ = ["Robot", "VisualShape", "load_robot", "IKFailure", "inverse_dynamics", "path_torque_terms"]
+
+
+@dataclass(frozen=True)
+class VisualShape:
+    """One visual primitive of the URDF, fixed to a joint of the robot.
+
+    Attributes:
+        joint: Index into ``joint_names`` of the joint that moves it; −1: fixed to the base.
+        kind: ``"box"``, ``"cylinder"`` or ``"sphere"``.
+        size: Box: half sides (x, y, z) [m]; cylinder: (radius, half length along z) [m];
+            sphere: (radius,) [m].
+        placement: 4×4 pose of the shape in the frame of its joint (of the world for −1).
+    """
+
+    joint: int
+    kind: str
+    size: tuple[float, ...]
+    placement: np.ndarray
 
 
 class IKFailure(Exception):
@@ -59,6 +78,7 @@ class Robot:
                 raise RobotError(f"{urdf_path}: joint to lock '{jn}' does not exist")
             lock_ids.append(full.getJointId(jn))
         model = pin.buildReducedModel(full, lock_ids, pin.neutral(full)) if lock_ids else full
+        self._full, self._lock_ids = full, lock_ids
         if model.nv == 0:
             raise RobotError(f"{urdf_path}: the URDF has no actuated joints")
         if model.nq != model.nv:
@@ -140,6 +160,36 @@ class Robot:
         if self.spec is not None and self.spec.ik_seed is not None:
             return np.asarray(self.spec.ik_seed(position), dtype=float)
         return self._q_mid.copy()
+
+    def joint_placements(self, q) -> np.ndarray:
+        """World poses of every joint's frame and then the tool frame at ``q``: ``(dof + 1, 4, 4)``."""
+        pin = self._pin
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        poses = [self.data.oMi[i].homogeneous for i in range(1, self.model.njoints)]
+        return np.array(poses + [self.data.oMf[self.tool_id].homogeneous])
+
+    def visual_shapes(self) -> list[VisualShape]:
+        """The URDF's visual boxes, cylinders and spheres (meshes are left out: a URDF's
+        mesh files are not copied into a run directory), on the joints of ``model``."""
+        pin = self._pin
+        with c_output_silenced():
+            geom = pin.buildGeomFromUrdfString(self._full, self.urdf_xml, pin.GeometryType.VISUAL)
+        if self._lock_ids:
+            _, geom = pin.buildReducedModel(self._full, geom, self._lock_ids, pin.neutral(self._full))
+        shapes = []
+        for obj in geom.geometryObjects:
+            g = obj.geometry
+            kind = type(g).__name__.lower()
+            if kind == "box":
+                size = tuple(float(v) for v in g.halfSide)
+            elif kind == "cylinder":
+                size = (float(g.radius), float(g.halfLength))
+            elif kind == "sphere":
+                size = (float(g.radius),)
+            else:
+                continue
+            shapes.append(VisualShape(int(obj.parentJoint) - 1, kind, size, np.array(obj.placement.homogeneous)))
+        return shapes
 
     # Dynamics -----------------------------------------------------------------
     def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
