@@ -363,7 +363,15 @@ def test_step2_with_json_keeps_stdout_for_the_json(tmp_path):
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
     assert summary["final"]["status"] == "violation-free"
-    assert "run   0/" in result.stderr
+    assert "run   0 (1 of at most 300): T = " in result.stderr
+
+
+def test_progress_line_of_a_single_run_says_one_of_one(tmp_path):
+    """With --max-interactions 1 the line read "run 0/0", as if no run had been made."""
+    result = runner.invoke(app, ["plan", "--plant", "mujoco", "--path", "line", "--learner", "dp",
+                                 "--max-interactions", "1", "--no-figures", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert "run   0 (1 of at most 1): T = " in result.stdout and "0/0" not in result.stdout
 
 
 def test_pybullet_line_runs_both_steps_and_json_stdout_stays_clean(tmp_path):

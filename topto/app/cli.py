@@ -161,7 +161,8 @@ def interaction_line(record: dict, cap: int) -> str:
     worst = max(range(len(ratio)), key=ratio.__getitem__)
     learn = "step 1" if record["k"] == 0 else f"relearn {record['learn_s'] * 1e3:.1f} ms"
     marked = f", marked {record['marked']}" if record["marked"] else ""
-    return (f"run {record['k']:>3}/{cap - 1}: T = {record['T']:.4f} s, {record['violations']} samples over "
+    # Runs count from 0 (step 1's trajectory, interactions/000): "run 0/0" read as no run at all.
+    return (f"run {record['k']:>3} ({record['k'] + 1} of at most {cap}): T = {record['T']:.4f} s, {record['violations']} samples over "
             f"a limit, max |τ|/τmax = {ratio[worst]:.3f} (joint {worst + 1}){marked} "
             f"[{learn}, plant {record['plant_s'] * 1e3:.0f} ms]")
 
