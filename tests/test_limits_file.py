@@ -184,3 +184,28 @@ def test_limits_file_missing_empty_or_with_resume(tmp_path):
     one_line_error(_plan("--limits", " "), "--limits needs a file name")
     one_line_error(runner.invoke(app, ["plan", "--resume", str(tmp_path), "--limits", "x.yaml"]),
                     "--resume continues a run with its own configuration: drop --limits")
+
+
+def test_limits_from_joint_limits_yaml_hold_in_the_ros2_export(tmp_path):
+    """The round trip a MoveIt user makes: limits from their joint_limits.yaml, the plan, and the
+    exported JointTrajectory at 500 Hz read back within those limits, under the YAML's joint names."""
+    import yaml
+
+    file = tmp_path / "joint_limits.yaml"
+    file.write_text(MOVEIT)
+    result = _plan("--limits", str(file), "--out", str(tmp_path / "run"))
+    assert result.exit_code == 0, result.output
+    target = tmp_path / "traj.json"
+    exported = runner.invoke(app, ["export", str(tmp_path / "run"), "--format", "ros2-json", "--rate", "500",
+                                   "-o", str(target)])
+    assert exported.exit_code == 0, exported.output
+    limits = yaml.safe_load(MOVEIT)["joint_limits"]
+    message = json.loads(target.read_text())
+    assert message["joint_names"] == list(limits)
+    stamps = [p["time_from_start"]["sec"] + 1e-9 * p["time_from_start"]["nanosec"] for p in message["points"]]
+    assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
+    for point in message["points"]:
+        for name, v, a in zip(message["joint_names"], point["velocities"], point["accelerations"], strict=True):
+            assert abs(v) <= limits[name]["max_velocity"] * (1 + 1e-9)
+            if limits[name]["has_acceleration_limits"]:
+                assert abs(a) <= limits[name]["max_acceleration"] * (1 + 1e-9)
