@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import shutil
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from topto.app.cli import app
 from topto.app.figures import FIGURES
 
+pytest.importorskip("selenium", reason="selenium is in topto's [test] extra")
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMEDRIVER = shutil.which("chromedriver")
 pytestmark = pytest.mark.skipif(not (CHROMIUM and CHROMEDRIVER),
@@ -81,10 +83,12 @@ def test_motion_page_loads_animates_and_draws_the_arm(run_dir, browser, tmp_path
 
     rgb = matplotlib.image.imread(str(shot))[..., :3]
     assert (rgb.min(axis=2) < 0.9).mean() > 0.05, "the screenshot is blank"
-    scene = rgb[:, : int(0.6 * rgb.shape[1])]          # the 3-D view is the left part of the page
-    # The arm's parts are coloured by |τ|/τmax: green, yellow or red pixels, not only the axes' greys.
-    saturated = (scene.max(axis=2) - scene.min(axis=2)) > 0.35
-    assert saturated.mean() > 0.01, "no coloured arm in the 3-D view"
+    scene = rgb[:, : int(0.55 * rgb.shape[1])]         # the 3-D view: left of the colour bar and the bars
+    # The arm's parts are coloured by |τ|/τmax on a green–yellow–red scale: pixels of those hues
+    # (not the axes' greys, nor the blue of the tool's path) cover a good part of the view.
+    r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
+    arm = (np.maximum(r, g) - b > 0.3) & (np.maximum(r, g) > 0.35)
+    assert arm.mean() > 0.02, f"no coloured arm in the 3-D view ({arm.mean():.4f} of its pixels)"
     assert _errors(browser) == []
     # Opened with no network: the page fetched nothing, its script is in it.
     fetched = browser.execute_script("return performance.getEntriesByType('resource').map(e => e.name);")

@@ -65,7 +65,20 @@ def test_report_writes_the_motion_page_and_report_html(run_dir):
     assert f"{summary['final']['T']:.4f} s" in text and 'src="motion.html"' in text
     assert all(f'src="{name}"' in text for name in FIGURES)
     motion = (run_dir / "motion.html").read_text(encoding="utf-8")
-    assert f"run {summary['interactions'][-1]['k']}" in motion and "joint6" in motion
+    assert f"run {summary['interactions'][-1]['k']} (final)" in motion
+    meta = _motion_meta(run_dir)
+    assert meta["parts"] == 12 and meta["joints"] == summary["joint_names"]
+    samples = summary["interactions"][-1]["samples"]              # 1 ms samples, a frame every 10 ms
+    assert meta["frames"] == len(range(0, samples, 10)) + ((samples - 1) % 10 != 0)
+
+
+def _motion_meta(run_dir) -> dict:
+    """What the motion page says it holds (its ``topto-motion`` meta tag)."""
+    import html
+    import re
+
+    text = (run_dir / "motion.html").read_text(encoding="utf-8")
+    return json.loads(html.unescape(re.search(r'<meta name="topto-motion" content="([^"]*)">', text).group(1)))
 
 
 def _figure_parts(run_dir):
@@ -103,7 +116,9 @@ def test_torques_mark_every_sample_over_a_limit(run_dir):
     over = sum(int((abs(step1[f"tau_{j}"]) > lim).sum()) for j, lim in zip(summary["joint_names"], limits, strict=True))
     assert over > 0, "the line's step 1 is over a limit under the default mismatch"
     joints = len(summary["joint_names"])
-    marked = sum(len(c.get_offsets()) for ax in fig.axes[:joints * 2:2] for c in ax.collections)
+    columns = len(fig.axes) // (joints + 1)                     # step 1 and the final run
+    assert columns == 2
+    marked = sum(len(c.get_offsets()) for ax in fig.axes[:joints * columns:columns] for c in ax.collections)
     assert marked == over
     assert fig.axes[-2].get_title().startswith("zoom: ")        # the last row zooms on the worst joint
     plt.close(fig)
@@ -123,3 +138,25 @@ def test_convergence_shows_episodes_or_else_the_loop(run_dir):
         assert len(loop.axes[0].lines[0].get_xdata()) == len(runs)
         plt.close(loop)
     plt.close(episodic)
+
+
+def test_a_mesh_robot_gets_its_chain_and_a_lost_urdf_only_a_note(tmp_path):
+    """panda's links are meshes: the motion page draws its kinematic chain. A run directory
+    whose robot.urdf is gone still gets its figures and report.html, which says why there is
+    no motion page; the answer is a warning, not a failure."""
+    out = tmp_path / "run"
+    waypoints = tmp_path / "panda.csv"
+    names = ",".join(f"panda_joint{j}" for j in range(1, 8))
+    waypoints.write_text(f"{names}\n0,-0.3,0,-2.0,0,1.6,0.8\n0.5,0.1,0.3,-1.6,0.2,1.9,0.4\n")
+    result = runner.invoke(app, ["plan", "--robot", "panda", "--path", str(waypoints), "--plant", "pinocchio",
+                                 "--learner", "dp", "--grid", "60x40", "--max-interactions", "1", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert _motion_meta(out) == {"frames": _motion_meta(out)["frames"], "parts": 0,
+                                 "joints": [f"panda_joint{j}" for j in range(1, 8)]}
+    os.remove(out / "robot.urdf")
+    os.remove(out / "motion.html")
+    result = runner.invoke(app, ["report", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "topto: warning: the 3-D motion page could not be drawn" in result.stderr
+    assert "could not be drawn" in (out / "report.html").read_text(encoding="utf-8")
+    assert not (out / "motion.html").exists() and all(_png(out / name) for name in FIGURES)

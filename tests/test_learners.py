@@ -129,6 +129,7 @@ _NO_COMPILE_AFTER_WARM_UP = """
 import numpy as np
 from topto.core.constraints import KinematicConstraints
 from topto.core.problem import build_problem
+from topto.core.errors import LearningError
 from topto.learners import _kernels as K
 from topto.learners.dp import DPLearner
 from topto.learners.sarsa import SarsaLearner
@@ -146,7 +147,7 @@ for learner in (DPLearner(), SarsaLearner(max_episodes=50), ToptoSarsaLearner(ma
                 ToptoSarsaPlusLearner()):
     try:
         learner.learn(problem)
-    except Exception:
+    except LearningError:
         pass                                # a capped SARSA: only the kernels' types matter here
 print({name: len(f.signatures) - before[name] for name, f in kernels.items() if len(f.signatures) > before[name]})
 """

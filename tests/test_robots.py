@@ -103,3 +103,26 @@ def test_plant_torque_includes_the_drives_armature(robot):
     tau_rigid = pin.rnea(rigid, rigid.createData(), ref.q[k], ref.qd[k], ref.qdd[k])
     assert np.allclose(meas.tau[k] - tau_rigid, robot.armature * ref.qdd[k], atol=1e-9)
     assert robot.armature[1] > 0
+
+
+def test_visual_shapes_sit_where_pinocchio_places_them():
+    """Each primitive at ``joint_placements(q)[joint] @ placement`` is Pinocchio's own pose of it;
+    a robot of meshes (relative paths that cannot load from here) gives none, and no error."""
+    import pinocchio as pin
+
+    from topto.robots.robot import _without_meshes, load_robot
+
+    robot = load_robot("topto6")
+    shapes = robot.visual_shapes()
+    assert {s.kind for s in shapes} == {"box", "cylinder"} and len(shapes) == 12
+    geom = pin.buildGeomFromUrdfString(robot.model, _without_meshes(robot.urdf_xml), pin.GeometryType.VISUAL)
+    data = pin.GeometryData(geom)
+    q = np.array([0.3, -0.7, 1.1, 0.4, -0.9, 2.0])
+    poses = robot.joint_placements(q)
+    pin.forwardKinematics(robot.model, robot.data, q)
+    pin.updateGeometryPlacements(robot.model, robot.data, geom, data)
+    for shape, placed in zip(shapes, data.oMg, strict=True):
+        frame = np.eye(4) if shape.joint < 0 else poses[shape.joint]
+        assert np.allclose(frame @ shape.placement, placed.homogeneous, atol=1e-12)
+    assert np.allclose(poses[-1][:3, 3], robot.fk(q)[0])
+    assert load_robot("iiwa").visual_shapes() == [] and load_robot("panda").visual_shapes() == []

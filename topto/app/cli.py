@@ -61,7 +61,8 @@ PLAN_COMMAND_OPTIONS = {
     "limits_file": (None, ("--limits",), "Joint limits per joint name: MoveIt's joint_limits.yaml or a TOML "
                                          "(--vel-limit, --acc-limit, --torque-limit win).", "FILE"),
     "as_json": (False, ("--json",), "Print the summary as JSON on stdout.", None),
-    "figures": (True, ("--figures/--no-figures",), "Draw the run's figures (PNG) into its directory.", None),
+    "figures": (True, ("--figures/--no-figures",), "Write the run's figures (PNG), report.html and motion.html "
+                                                   "(the 3-D motion, about 6 MB) into its directory.", None),
     "resume": (None, ("--resume",), "Run directory of an earlier plan to continue, with its own configuration "
                                     "(e.g. once a replay plant's measurement is there).", "DIR"),
 }
@@ -140,10 +141,12 @@ def plan(**given):
         result = run_plan(config, progress=progress, stage=stage, on_interaction=interaction,
                           resume=resume is not None)
         if figures:
-            from topto.app.run_report import write_report
-
             bar.update(task, description="drawing the figures and the report", completed=0, total=None)
-            write_report(result.run_dir)
+            try:
+                write_run_report(result.run_dir)
+            except ToptoError as exc:
+                # The plan is done and recorded: its figures failing must not hide its outcome.
+                err.print(f"topto: warning: {exc}; `topto report {result.run_dir}` tries again", markup=False)
     if as_json:
         out.print(json.dumps(result.summary, indent=2), markup=False)
     else:
@@ -162,9 +165,9 @@ def interaction_line(record: dict, cap: int) -> str:
     learn = "step 1" if record["k"] == 0 else f"relearn {record['learn_s'] * 1e3:.1f} ms"
     marked = f", marked {record['marked']}" if record["marked"] else ""
     # Runs count from 0 (step 1's trajectory, interactions/000): "run 0/0" read as no run at all.
-    return (f"run {record['k']:>3} ({record['k'] + 1} of at most {cap}): T = {record['T']:.4f} s, {record['violations']} samples over "
-            f"a limit, max |τ|/τmax = {ratio[worst]:.3f} (joint {worst + 1}){marked} "
-            f"[{learn}, plant {record['plant_s'] * 1e3:.0f} ms]")
+    return (f"run {record['k']:>3} ({record['k'] + 1} of at most {cap}): T = {record['T']:.4f} s, "
+            f"{record['violations']} samples over a limit, max |τ|/τmax = {ratio[worst]:.3f} "
+            f"(joint {worst + 1}){marked} [{learn}, plant {record['plant_s'] * 1e3:.0f} ms]")
 
 
 def print_summary(summary: dict, run_dir: str) -> None:
@@ -344,20 +347,15 @@ def sweep_report(out_dir: str = typer.Argument(..., help="The folder of a topto 
         out.print(file, markup=False)
 
 
-@app.command()
-@reports_errors
-def report(run_dir: str = typer.Argument(..., help="A run directory of topto plan.")):
-    """Draw a run directory's figures again (phase plane, torques, convergence, interactions), its
-    3-D motion page (motion.html) and report.html."""
+def write_run_report(run_dir: str) -> list[str]:
+    """The figures, motion.html and report.html of ``run_dir``; a damaged or unwritable run
+    directory is a one-line ConfigError. A motion page that cannot be drawn is a warning."""
     from topto.app.run_report import write_report
     from topto.core.errors import first_line
-    from topto.runs.checkpoint import check_run_dir
 
-    if os.path.isdir(run_dir):
-        check_run_dir(run_dir)     # a run directory from elsewhere: refuse files that could run code
     try:
-        files = write_report(run_dir)
-    except (ValueError, KeyError, TypeError, IndexError, AttributeError, RecursionError) as exc:
+        return write_report(run_dir, warn=lambda line: err.print(f"topto: warning: {line}", markup=False))
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError, RecursionError, ArithmeticError) as exc:
         # A run directory holds topto's own files; one cut short or edited by hand (summary.json
         # not JSON, a key or a column missing) is answered in one line, not from deep in the drawing.
         raise ConfigError(f"cannot draw the figures of {run_dir}: a file of the run directory is damaged "
@@ -365,6 +363,18 @@ def report(run_dir: str = typer.Argument(..., help="A run directory of topto pla
     except OSError as exc:          # read-only, full, or a figure's name taken by a folder
         raise ConfigError(f"cannot write the figures of {run_dir}: {exc.strerror or exc} "
                           f"({exc.filename2 or exc.filename})") from None
+
+
+@app.command()
+@reports_errors
+def report(run_dir: str = typer.Argument(..., help="A run directory of topto plan.")):
+    """Draw a run directory's figures again (phase plane, torques, convergence, interactions), its
+    3-D motion page (motion.html) and report.html."""
+    from topto.runs.checkpoint import check_run_dir
+
+    if os.path.isdir(run_dir):
+        check_run_dir(run_dir)     # a run directory from elsewhere: refuse files that could run code
+    files = write_run_report(run_dir)
     for file in files:
         out.print(file, markup=False)
 

@@ -149,16 +149,21 @@ def _phase_plane(plt, run_dir, summary, runs, folders, baselines):
 def _torques(plt, summary, runs, folders, baselines):
     names = summary["joint_names"]
     limits = np.asarray(summary["limits"]["torque"], dtype=float)
+    # Each column's count is the run's own (judged with --torque-margin and --torque-filter, as
+    # summary.json counts it); the red marks are the samples over τmax itself.
     series = []
     if folders:
-        series.append((f"step 1 (run 0), T = {runs[0]['T']:.3f} s", os.path.join(folders[0], "measurement.csv")))
+        series.append((f"step 1 (run 0), T = {runs[0]['T']:.3f} s", runs[0]["violations"],
+                       os.path.join(folders[0], "measurement.csv")))
     if len(folders) > 1:
-        series.append((f"final (run {runs[-1]['k']}), T = {runs[-1]['T']:.3f} s",
+        series.append((f"final (run {runs[-1]['k']}), T = {runs[-1]['T']:.3f} s", runs[-1]["violations"],
                        os.path.join(folders[-1], "measurement.csv")))
     for name in ("ni", "toppra"):
         if name in baselines:
-            series.append((f"{name} baseline", os.path.join(baselines[name], "measurement.csv")))
-    tables = [(label, read_table(file)) for label, file in series]
+            series.append((f"{name} baseline", summary["baselines"][name].get("violations"),
+                           os.path.join(baselines[name], "measurement.csv")))
+    tables = [(f"{label}\n{'–' if count is None else count} samples over a limit", read_table(file))
+              for label, count, file in series]
     tables = [(label, m) for label, m in tables if m is not None and m["t"].size]
     ratios = [np.abs(np.column_stack([m[f"tau_{j}"] for j in names])) / limits for _, m in tables]
     peak = max([1.0] + [float(r.max()) for r in ratios])
@@ -179,7 +184,7 @@ def _torques(plt, summary, runs, folders, baselines):
             ax.tick_params(labelsize=7)
             if c == 0:
                 ax.set_ylabel(joint, fontsize=8)
-        axes[0, c].set_title(f"{label}\n{int(over.any(axis=1).sum())} samples over a limit", fontsize=8)
+        axes[0, c].set_title(label, fontsize=8)
         axes[len(names) - 1, c].set_xlabel("t [s]", fontsize=8)
         # The zoom: the worst joint of this run, around its highest sample.
         j = int(np.argmax(ratio.max(axis=0)))

@@ -63,12 +63,14 @@ def write_motion_page(run_dir: str, summary: dict, registry=None) -> str | None:
     t = measured["t"]
     q = np.column_stack([measured[f"q_{j}"] for j in names])
     ratio = np.abs(np.column_stack([measured[f"tau_{j}"] for j in names])) / limits
-    picked = _frames(t, float(summary["control_period"]))
+    # The frame step from the samples themselves: a replayed log may be sampled at another rate.
+    picked = _frames(t, float(np.median(np.diff(t))) if t.size > 1 else FRAME_STEP)
     final = summary.get("final") or {}
-    title = html.escape(f"{summary['robot']} / {summary['path']} / {summary['plant']} — run {k}"
+    # Plotly reads its texts as a little HTML: < > & escaped, quotes left as they are.
+    title = html.escape(quote=False, s=f"{summary['robot']} / {summary['path']} / {summary['plant']} — run {k}"
              f"{' (final)' if final.get('interactions') == k + 1 and 'T' in final else ''}, "
              f"T = {runs[-1]['T']:.4f} s, {runs[-1]['violations']} samples over a limit")
-    page = _page(robot, names, t, q, ratio, picked, title)
+    page = _page(robot, [html.escape(n, quote=False) for n in names], t, q, ratio, picked, title)
     target = os.path.join(run_dir, MOTION_PAGE)
     atomic_write_bytes(target, page.encode("utf-8"))
     return target
@@ -76,7 +78,7 @@ def write_motion_page(run_dir: str, summary: dict, registry=None) -> str | None:
 
 def _frames(t: np.ndarray, period: float) -> np.ndarray:
     """Indices of the samples shown: one every :data:`FRAME_STEP`, the last one included."""
-    stride = max(1, round(FRAME_STEP / period))
+    stride = max(1, round(FRAME_STEP / period)) if period > 0 else 1
     stride = max(stride, int(np.ceil(t.size / MAX_FRAMES)))
     picked = np.arange(0, t.size, stride)
     return picked if picked[-1] == t.size - 1 else np.append(picked, t.size - 1)
@@ -151,17 +153,20 @@ def _page(robot, names, t, q, ratio, picked, title) -> str:
                         specs=[[{"type": "scene"}, {"type": "xy"}]],
                         subplot_titles=("", "|τ|/τmax per joint (limit at 1)"))
     scale = {"colorscale": _COLOURS, "cmin": 0.0, "cmax": _RATIO_TOP}
+    colourbar = {"title": {"text": "|τ|/τmax"}, "x": 0.62, "len": 0.7}
     first = traces_at(int(picked[0]))
     for n, (s, (_, faces)) in enumerate(zip(shapes, meshes, strict=True)):
         mesh = {key: v for key, v in first[n].items() if key != "type"}
         fig.add_trace(go.Mesh3d(**mesh, i=faces[:, 0], j=faces[:, 1], k=faces[:, 2], showscale=n == 0,
-                                colorbar={"title": {"text": "|τ|/τmax"}, "x": 0.62, "len": 0.7},
+                                colorbar=colourbar,
                                 name=("base" if s.joint < 0 else names[s.joint]), hoverinfo="name", **scale),
                       row=1, col=1)
     chain = first[len(shapes)]
     fig.add_trace(go.Scatter3d(x=chain["x"], y=chain["y"], z=chain["z"], mode="lines+markers",
                                line={"color": "#333333", "width": 4},
-                               marker={"size": 5, "color": chain["marker"]["color"], **scale},
+                               marker={"size": 5, "color": chain["marker"]["color"], **scale,
+                                       # The scale's legend is here where no part is drawn (a mesh URDF).
+                                       "showscale": not shapes, "colorbar": colourbar},
                                name="joints → tool", hoverinfo="name"), row=1, col=1)
     fig.add_trace(go.Scatter3d(x=tool[:, 0], y=tool[:, 1], z=tool[:, 2], mode="lines",
                                line={"color": "#1f77b4", "width": 3}, name="tool path (measured)",
@@ -172,14 +177,16 @@ def _page(robot, names, t, q, ratio, picked, title) -> str:
                   row=1, col=2)
     animated = [*range(len(shapes) + 1), len(shapes) + 2]                         # the tool path stays
     frames = []
-    for i in picked:
+    for n, i in enumerate(picked):
         label = f"{t[i]:.3f}"
         worst = int(np.argmax(ratio[i]))
-        frames.append({"name": label, "data": traces_at(int(i)), "traces": animated,
+        # Named by their index: two frames 0.4 ms apart would share a time label, and plotly
+        # keeps one frame per name.
+        frames.append({"name": str(n), "label": label, "data": traces_at(int(i)), "traces": animated,
                        "layout": {"title": {"text": f"{title}<br><sub>t = {label} s — highest |τ|/τmax "
                                                     f"{ratio[i, worst]:.3f} ({names[worst]})</sub>"}}})
     step_ms = 1e3 * float(np.median(np.diff(t[picked]))) if picked.size > 1 else 10.0
-    steps = [{"label": f["name"], "method": "animate",
+    steps = [{"label": f.pop("label"), "method": "animate",
               "args": [[f["name"]], {"frame": {"duration": 0, "redraw": True}, "mode": "immediate"}]}
              for f in frames]
 
@@ -211,6 +218,6 @@ def _page(robot, names, t, q, ratio, picked, title) -> str:
     spec["frames"] = frames
     page = pio.to_html(spec, validate=False, include_plotlyjs=True, full_html=True, auto_play=True,
                        animation_opts=play(_SLOW), div_id="topto-motion", config={"displaylogo": False})
-    meta = html.escape(json.dumps({"frames": len(frames), "joints": list(names)}))
+    meta = html.escape(json.dumps({"frames": len(frames), "joints": list(names), "parts": len(shapes)}))
     return page.replace("<head>", f'<head><meta charset="utf-8"><title>{title}</title>'
                                   f'<meta name="topto-motion" content="{meta}">', 1)

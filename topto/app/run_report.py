@@ -13,6 +13,7 @@ import os
 
 from topto.app.figures import FIGURES, draw_figures
 from topto.app.motion_page import MOTION_PAGE, write_motion_page
+from topto.core.errors import ToptoError, first_line
 from topto.core.files import atomic_write_bytes
 
 __all__ = ["REPORT_PAGE", "write_report"]
@@ -31,18 +32,28 @@ iframe { width: 100%; height: 720px; border: 1px solid #eee; }
 """
 
 
-def write_report(run_dir: str, *, motion: bool = True, registry=None) -> list[str]:
-    """Draw the figures, write the motion page (``motion``) and ``report.html``; return the files."""
+def write_report(run_dir: str, *, motion: bool = True, registry=None, warn=None) -> list[str]:
+    """Draw the figures, write the motion page (``motion``) and ``report.html``; return the files.
+
+    A motion page that cannot be drawn (the run directory's robot cannot be rebuilt, say) does
+    not keep the rest from being written: ``report.html`` says why, and so does ``warn`` (a
+    callable taking one line), if given.
+    """
     files = draw_figures(run_dir)
     with open(os.path.join(run_dir, "summary.json"), encoding="utf-8") as f:
         summary = json.load(f)
+    page, missing = None, None
     if motion:
-        page = write_motion_page(run_dir, summary, registry)
+        try:
+            page = write_motion_page(run_dir, summary, registry)
+        except (ToptoError, ValueError, KeyError, TypeError, IndexError, ArithmeticError, RuntimeError) as exc:
+            missing = f"the 3-D motion page could not be drawn: {first_line(exc)}"
+            if warn is not None:
+                warn(missing)
         if page is not None:
             files.append(page)
     target = os.path.join(run_dir, REPORT_PAGE)
-    has_motion = os.path.isfile(os.path.join(run_dir, MOTION_PAGE))
-    atomic_write_bytes(target, _page(summary, has_motion).encode("utf-8"))
+    atomic_write_bytes(target, _page(summary, page is not None, missing).encode("utf-8"))
     return [*files, target]
 
 
@@ -56,7 +67,7 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
     return f"<table><tr>{head}</tr>" + "".join(f"<tr>{''.join(r)}</tr>" for r in rows) + "</table>"
 
 
-def _page(summary: dict, has_motion: bool) -> str:
+def _page(summary: dict, has_motion: bool, missing: str | None = None) -> str:
     s1 = summary["step1"]
     final = summary.get("final") or {}
     runs = summary.get("interactions") or []
@@ -110,5 +121,7 @@ def _page(summary: dict, has_motion: bool) -> str:
                   f'<p><a href="{MOTION_PAGE}">Open it on its own page</a>. The arm coloured by |τ|/τmax of the '
                   "joint moving each part, measured on the last run.</p>",
                   f'<iframe src="{MOTION_PAGE}" loading="lazy" title="motion"></iframe>']
+    elif missing:
+        lines += ["<h2>The motion in 3-D</h2>", f"<p>{html.escape(missing)}.</p>"]
     return (f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
             f"<style>{_STYLE}</style></head><body>{''.join(lines)}</body></html>\n")

@@ -169,11 +169,15 @@ class Robot:
         return np.array(poses + [self.data.oMf[self.tool_id].homogeneous])
 
     def visual_shapes(self) -> list[VisualShape]:
-        """The URDF's visual boxes, cylinders and spheres (meshes are left out: a URDF's
-        mesh files are not copied into a run directory), on the joints of ``model``."""
+        """The URDF's visual boxes, cylinders and spheres, on the joints of ``model``.
+
+        Meshes are left out before Pinocchio reads the URDF: their files are not copied into a
+        run directory (a relative or moved one would fail to load), and reading them would
+        open whatever file a URDF from elsewhere names.
+        """
         pin = self._pin
         with c_output_silenced():
-            geom = pin.buildGeomFromUrdfString(self._full, self.urdf_xml, pin.GeometryType.VISUAL)
+            geom = pin.buildGeomFromUrdfString(self._full, _without_meshes(self.urdf_xml), pin.GeometryType.VISUAL)
         if self._lock_ids:
             _, geom = pin.buildReducedModel(self._full, geom, self._lock_ids, pin.neutral(self._full))
         shapes = []
@@ -222,6 +226,18 @@ def path_torque_terms(model, data, q, dq, ddq) -> tuple[np.ndarray, np.ndarray, 
     zero = np.zeros_like(np.atleast_2d(q))
     g = inverse_dynamics(model, data, q, zero, zero)
     return inverse_dynamics(model, data, q, zero, dq) - g, inverse_dynamics(model, data, q, dq, ddq) - g, g
+
+
+def _without_meshes(text: str) -> str:
+    """The URDF ``text`` with every ``<visual>`` whose geometry is a ``<mesh>`` removed."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(text)
+    for link in root.iter("link"):
+        for visual in list(link.findall("visual")):
+            if visual.find("geometry/mesh") is not None:
+                link.remove(visual)
+    return ET.tostring(root, encoding="unicode")
 
 
 def _check_xml(text: str, path: str) -> None:
