@@ -31,7 +31,9 @@ _EVENT_TIMEOUT = 120
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("pages") / "run"
-    result = CliRunner().invoke(app, ["plan", "--plant", "mujoco", "--path", "cosine", "--out", str(out)])
+    # The line with dp: a run on the plant, a violating step 1 and a clean final run, in seconds.
+    result = CliRunner().invoke(app, ["plan", "--plant", "mujoco", "--path", "line", "--learner", "dp",
+                                      "--out", str(out)])
     assert result.exit_code == 0, result.output
     return out
 
