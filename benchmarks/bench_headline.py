@@ -5,9 +5,11 @@ one (a fresh ``NUMBA_CACHE_DIR``, as on a fresh install), each in an empty tempo
 with the ``topto`` next to this interpreter. Prints each run's wall time and, from its
 ``summary.json``, the kernels' compilation (``numba_warmup_s``), step 1's learning time, the
 mean refit time and the plant's time per run; then min / median / max of the walls. Every run
-must end violation-free. ``--reproduce`` times ``topto reproduce`` the same way (warm).
+must end violation-free. ``--report`` times ``topto report`` on the last warm run (its figures,
+``report.html`` and ``motion.html``) that many times; ``--reproduce`` times ``topto reproduce``
+the same way (warm).
 
-    python benchmarks/bench_headline.py [--runs 3] [--cold 1] [--reproduce 0]
+    python benchmarks/bench_headline.py [--runs 3] [--cold 1] [--report 0] [--reproduce 0]
 """
 
 from __future__ import annotations
@@ -57,12 +59,18 @@ def _describe(folder: str) -> str:
             f"per run, T = {final['T']:.4f} s")
 
 
-def _series(name: str, args: list[str], count: int, cold: bool) -> None:
-    walls = []
+def _series(name: str, args: list[str], count: int, cold: bool) -> str | None:
+    """Run ``args`` ``count`` times and print the walls; return the last run's folder."""
+    walls, folder = [], None
     for k in range(count):
         wall, folder = _run(args, cold)
         walls.append(wall)
         print(f"{name} {k}: {wall:.1f} s  ({_describe(folder)})", flush=True)
+    _spread(name, walls)
+    return folder
+
+
+def _spread(name: str, walls: list[float]) -> None:
     if walls:
         print(f"{name}: min {min(walls):.1f} s, median {statistics.median(walls):.1f} s, max {max(walls):.1f} s "
               f"over {len(walls)}", flush=True)
@@ -72,12 +80,22 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3, help="runs from a warm numba cache")
     parser.add_argument("--cold", type=int, default=1, help="runs from an empty numba cache")
+    parser.add_argument("--report", type=int, default=0, help="runs of topto report on the last warm run")
     parser.add_argument("--reproduce", type=int, default=0, help="runs of topto reproduce (warm)")
     args = parser.parse_args()
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}", flush=True)
     _run(COMMAND, cold=False)                      # the warm cache exists before the warm runs
     _series("cold", COMMAND, args.cold, cold=True)
-    _series("warm", COMMAND, args.runs, cold=False)
+    last = _series("warm", COMMAND, args.runs, cold=False)
+    if last is not None and args.report:
+        run_dir = sorted(glob.glob(os.path.join(last, "runs", "plan-*")))[-1]
+        walls = []
+        for k in range(args.report):
+            start = time.perf_counter()
+            subprocess.run([TOPTO, "report", run_dir], stdout=subprocess.DEVNULL, check=True)
+            walls.append(time.perf_counter() - start)
+            print(f"report {k}: {walls[-1]:.1f} s", flush=True)
+        _spread("report", walls)
     _series("reproduce", ["reproduce"], args.reproduce, cold=False)
     return 0
 
