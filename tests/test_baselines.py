@@ -36,7 +36,7 @@ def test_torque_rows_are_the_inverse_dynamics(robot, cosine_path, limits):
     assert np.allclose(a * sdd[:, None] + b * (sd ** 2)[:, None] + c, expected, atol=1e-9)
 
 
-@pytest.mark.parametrize("name", ["ni", "toppra", "dp-torque"])
+@pytest.mark.parametrize("name", ["ni", "toppra", "copp", "dp-torque"])
 @pytest.mark.parametrize("which", ["line", "cosine"])
 def test_baselines_keep_every_limit_of_the_model_they_were_given(robot, line_path, cosine_path, limits,
                                                                   name, which):
@@ -54,6 +54,17 @@ def test_toppra_and_dp_agree_within_1_percent_on_the_same_model_and_grid(robot, 
     dp = run_baseline("dp-torque", line_path, limits, robot.model, (350, 2000))
     tp = run_baseline("toppra", line_path, limits, robot.model, (350, 2000))
     assert abs(dp.trajectory.duration / tp.trajectory.duration - 1) < 0.01
+
+
+@pytest.mark.parametrize("which", ["line", "cosine"])
+def test_copp_and_toppra_plan_the_same_time_law(robot, line_path, cosine_path, limits, which):
+    """Two reachability solvers of the same second-order problem on the same columns: the same ṡ,
+    so the same T, within 1e-4 (0.6312 s on the line, 0.9175 s on the cosine)."""
+    path, n = (line_path, 350) if which == "line" else (cosine_path, 550)
+    copp = run_baseline("copp", path, limits, robot.model, (n, 500))
+    tp = run_baseline("toppra", path, limits, robot.model, (n, 500))
+    assert abs(copp.trajectory.duration / tp.trajectory.duration - 1) < 1e-4
+    assert np.allclose(copp.trajectory.sd, tp.trajectory.sd, rtol=1e-3, atol=1e-6)
 
 
 def test_holding_still_over_a_torque_limit_is_a_one_line_error(robot, line_path, limits):
@@ -97,7 +108,7 @@ def test_an_unknown_baseline_is_refused_before_any_work(tmp_path):
     from topto.app.cli import app
 
     result = CliRunner().invoke(app, ["plan", "--baseline", "ni-like,toppra", "--out", str(tmp_path)])
-    known = "ni, toppra, dp-torque, oracle, oracle-verified, oracle-grid"
+    known = "ni, toppra, copp, dp-torque, oracle, oracle-verified, oracle-grid"
     assert result.exit_code == 2 and f"unknown baseline ni-like (known: {known})" in result.stderr
 
 
@@ -203,3 +214,22 @@ def test_oracle_verified_derates_only_the_joints_judged_over(margin):
     assert violations.count == 0 and record["verify_runs"] == 2
     assert factor[0] < 1.0 / 1.12 and factor[2] == 1.0
     assert (factor[1] < 1.0) == (0.97 > 1.0 - margin)
+
+
+def test_copp_runs_on_the_plant_beside_topto(tmp_path):
+    """`--baseline copp` planned on the nominal model, run on the plant after the loop, reported
+    like toppra, and drawn as a column of torques.png."""
+    from typer.testing import CliRunner
+
+    from topto.app.cli import app
+
+    result = CliRunner().invoke(app, ["plan", "--plant", "pinocchio", "--path", "line", "--learner", "dp",
+                                      "--grid", "120x80", "--max-interactions", "3", "--baseline", "copp",
+                                      "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    copp = json.loads((tmp_path / "summary.json").read_text())["baselines"]["copp"]
+    assert copp["executed"] and copp["plan_s"] > 0 and max(copp["model_peak_ratio"]) <= 1.0
+    # pinocchio's default mismatch: the nominal model's plan goes over on the plant.
+    assert copp["violations"] > 0 and max(copp["max_torque_ratio"]) > 1.0
+    assert (tmp_path / "baselines" / "copp" / "measurement.csv").is_file()
+    assert "copp" in result.stdout

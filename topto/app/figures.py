@@ -6,7 +6,7 @@
   states marked in step 2, step 1's trajectory (dashed, on top), the runs between (thin)
   and the final trajectory, and the baselines';
 - ``torques.png``: |τ|/τmax of every joint against time, one column per run shown (step 1,
-  the final run, the NI-like / toppra baselines when run; paper Figs. 8–9), the limit at 1,
+  the final run, the NI-like / toppra / copp baselines when run; paper Figs. 8–9), the limit at 1,
   the samples over it marked, and a last row zoomed on each column's worst joint;
 - ``convergence.png``: for a learner of episodes, the trajectory time of step 1's
   successful episodes against the episode (paper Fig. 7); for a learner that finds step 1
@@ -158,7 +158,7 @@ def _torques(plt, summary, runs, folders, baselines):
     if len(folders) > 1:
         series.append((f"final (run {runs[-1]['k']}), T = {runs[-1]['T']:.3f} s", runs[-1]["violations"],
                        os.path.join(folders[-1], "measurement.csv")))
-    for name in ("ni", "toppra"):
+    for name in ("ni", "toppra", "copp"):
         if name in baselines:
             series.append((f"{name} baseline", summary["baselines"][name].get("violations"),
                            os.path.join(baselines[name], "measurement.csv")))

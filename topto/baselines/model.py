@@ -1,4 +1,5 @@
-"""Torque constraints from a dynamic model, and the two model-based planners that use them.
+"""Torque constraints from a dynamic model, and the model-based planners (NI-like, toppra, COPP,
+dp on torque rows, the oracles).
 
 Along a path, ``τ = M(q) q̈ + C(q, q̇) q̇ + g(q)`` with ``q̇ = q′ṡ`` and
 ``q̈ = q′s̈ + q″ṡ²`` is linear in ``(s̈, ṡ²)``:
@@ -28,7 +29,7 @@ from topto.robots.robot import inverse_dynamics, path_torque_terms
 __all__ = ["TorqueConstraints", "BaselineResult", "run_baseline", "BASELINES", "ORACLES"]
 
 #: The model-based planners.
-BASELINES = ("ni", "toppra", "dp-torque", "oracle", "oracle-verified", "oracle-grid")
+BASELINES = ("ni", "toppra", "copp", "dp-torque", "oracle", "oracle-verified", "oracle-grid")
 #: The baselines planned on the plant's own dynamics (``SimulatedPlant.true_dynamics()``).
 ORACLES = ("oracle", "oracle-verified", "oracle-grid")
 #: Points of the numerical integration along s.
@@ -104,12 +105,12 @@ class BaselineResult:
     """A model-based plan.
 
     Attributes:
-        name: ``toppra`` or ``dp-torque``.
+        name: The baseline (one of :data:`BASELINES`).
         trajectory: Its time law (constant s̈ between grid columns).
         plan_s: Planning wall time [s].
         model_peak_ratio: Peak |τ_model| / τ_max per joint along the trajectory, sampled at
             :data:`CHECK_PERIOD` (0.1 ms) [-].
-        shrink: Factor the limits were multiplied by so that the 0.1 ms check passes (toppra).
+        shrink: Factor the limits were multiplied by so that the 0.1 ms check passes (toppra, copp, ni).
     """
 
     name: str
@@ -181,6 +182,8 @@ def run_baseline(name: str, path, limits: dict, model, grid: tuple[int, int], *,
         return _oracle(path, limits, dynamics, name)
     if name == "toppra":
         return _toppra(path, limits, model, grid[0], coulomb)
+    if name == "copp":
+        return _copp(path, limits, model, grid[0], coulomb)
     raise ConfigError(f"unknown baseline '{name}' (known: {', '.join(BASELINES)})")
 
 
@@ -332,16 +335,13 @@ class _ToppraPath:
 
 
 def _toppra(path, limits, model, n: int, coulomb) -> BaselineResult:
-    """TOPP-RA on the same columns as the grid, its ṡ at the columns joined by constant s̈
-    (topto's time law), checked every 0.1 ms against the model and the kinematic limits and,
-    while it overshoots between columns, re-planned with the limits shrunk by the excess."""
+    """TOPP-RA on the same columns as the grid (see :func:`_replanned`)."""
     try:
         import toppra
         import toppra.algorithm
         import toppra.constraint
     except ImportError:
         raise ConfigError("the toppra baseline needs the toppra package: pip install toppra") from None
-    from topto.core.trajectory import Trajectory
 
     toppra.setup_logging("WARNING")
     data = model.createData()
@@ -351,11 +351,8 @@ def _toppra(path, limits, model, n: int, coulomb) -> BaselineResult:
         return inverse_dynamics(model, data, q, qd, qdd)[0]
 
     geometric = _ToppraPath(path)
-    columns = np.linspace(0.0, 1.0, n)
-    t0 = time.perf_counter()
-    shrink = 1.0 - LIMIT_MARGIN
-    for _ in range(8):
-        vel, acc, tau = (np.asarray(limits[k], float) * shrink for k in ("velocity", "acceleration", "torque"))
+
+    def solve(columns, vel, acc, tau):
         # Interpolation: each segment's constraints hold at both its ends (collocation, toppra's
         # default for torque, checks one end only and overshoots 1–2% between columns here).
         scheme = toppra.constraint.DiscretizationType.Interpolation
@@ -366,9 +363,59 @@ def _toppra(path, limits, model, n: int, coulomb) -> BaselineResult:
         for constraint in constraints:
             constraint.set_discretization_type(scheme)
         instance = toppra.algorithm.TOPPRA(constraints, geometric, gridpoints=columns)
-        sd = np.asarray(instance.compute_parameterization(0.0, 0.0)[1], dtype=float)     # ṡ at the columns
+        return np.asarray(instance.compute_parameterization(0.0, 0.0)[1], dtype=float)     # ṡ at the columns
+
+    return _replanned("toppra", solve, path, limits, model, n, coulomb)
+
+
+def _copp(path, limits, model, n: int, coulomb) -> BaselineResult:
+    """COPP's second-order reachability solver (``copp_py.solver.topp2_ra``) on the same columns
+    as the grid, torques from the model's RNEA (see :func:`_replanned`)."""
+    try:
+        import copp_py as copp
+    except ImportError:
+        raise ConfigError("the copp baseline needs COPP's Python binding: pip install copp-py") from None
+
+    data = model.createData()
+    friction = np.zeros(path.dof) if coulomb is None else np.asarray(coulomb, dtype=float)
+
+    def inverse(q, qd, qdd):
+        # ṡ > 0 along the path: Coulomb friction has the sign of q′, as in the torque rows.
+        return inverse_dynamics(model, data, q, qd, qdd)[0] + friction * np.sign(qd)
+
+    def solve(columns, vel, acc, tau):
+        q, dq, ddq = path.derivatives(columns)[:3]
+        arm = copp.Robot(path.dof, inverse_dynamics=inverse)
+        arm.append_s(columns)
+        arm.set_q(q, dq, ddq, 0)
+        arm.add_velocity_limits(vel, -vel, start_idx_s=0, length=columns.size)
+        arm.add_acceleration_limits(acc, -acc, start_idx_s=0, length=columns.size)
+        arm.add_torque_limits(tau, -tau, start_idx_s=0, length=columns.size)
+        problem = copp.solver.topp2_ra.Problem(arm.constraints, idx_s_interval=(0, columns.size - 1),
+                                               a_boundary=(0.0, 0.0))
+        try:
+            sd2 = np.asarray(copp.solver.topp2_ra.solve(problem), dtype=float)      # ṡ² at the columns
+        except copp.CoppError as exc:
+            raise LearningError(f"copp found no parametrisation of the path under these limits ({exc})") from None
+        return np.sqrt(np.maximum(sd2, 0.0))
+
+    return _replanned("copp", solve, path, limits, model, n, coulomb)
+
+
+def _replanned(name: str, solve, path, limits, model, n: int, coulomb) -> BaselineResult:
+    """A solver's ṡ at ``n`` columns (``solve(columns, vel, acc, tau)``) joined by constant s̈
+    (topto's time law), checked every 0.1 ms against the model and the kinematic limits and,
+    while it overshoots between columns, planned again with the limits shrunk by the excess."""
+    from topto.core.trajectory import Trajectory
+
+    columns = np.linspace(0.0, 1.0, n)
+    t0 = time.perf_counter()
+    shrink = 1.0 - LIMIT_MARGIN
+    for _ in range(8):
+        vel, acc, tau = (np.asarray(limits[k], float) * shrink for k in ("velocity", "acceleration", "torque"))
+        sd = solve(columns, vel, acc, tau)
         if sd.shape != columns.shape or not np.all(np.isfinite(sd)):
-            raise LearningError("toppra found no parametrisation of the path under these limits")
+            raise LearningError(f"{name} found no parametrisation of the path under these limits")
         sd[0] = sd[-1] = 0.0
         sd[1:-1] = np.maximum(sd[1:-1], 1e-9)
         trajectory = Trajectory(path, columns, sd)
@@ -377,7 +424,7 @@ def _toppra(path, limits, model, n: int, coulomb) -> BaselineResult:
             break
         shrink /= worst * (1 + 1e-4)          # overshoot between columns: plan again, tighter
     else:
-        raise LearningError(f"toppra's trajectory still exceeds the limits by {worst - 1:.2%} between its grid "
+        raise LearningError(f"{name}'s trajectory still exceeds the limits by {worst - 1:.2%} between its grid "
                             f"points after 8 re-plans")
     elapsed = time.perf_counter() - t0
-    return BaselineResult("toppra", trajectory, elapsed, peaks, shrink)
+    return BaselineResult(name, trajectory, elapsed, peaks, shrink)
