@@ -253,6 +253,7 @@ def test_run_configurations_of_any_fields(tmp_path, data):
 @given(st.one_of(st.binary(max_size=200), _JSON.map(lambda v: json.dumps(v).encode())))
 def test_report_on_a_summary_of_any_bytes(tmp_path, data):
     """``topto report DIR``: figures drawn from its files, or one line."""
+    import matplotlib.pyplot as plt
     from typer.testing import CliRunner
 
     from topto.app.cli import app
@@ -261,3 +262,4 @@ def test_report_on_a_summary_of_any_bytes(tmp_path, data):
     result = CliRunner().invoke(app, ["report", str(tmp_path)])
     lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
     assert result.exit_code == 0 or (result.exit_code == 2 and len(lines) == 1), (result.stderr, result.exception)
+    assert plt.get_fignums() == [], "a figure half drawn from a damaged file was left open"

@@ -80,11 +80,17 @@ def draw_figures(run_dir: str) -> list[str]:
     folders = [os.path.join(run_dir, "interactions", f"{r['k']:03d}") for r in runs]
     baselines = {name: os.path.join(run_dir, "baselines", name) for name in (summary.get("baselines") or {})
                  if os.path.isdir(os.path.join(run_dir, "baselines", name))}
-    written = [_save(_phase_plane(plt, run_dir, summary, runs, folders, baselines), run_dir, "phase_plane.png"),
-               _save(_torques(plt, summary, runs, folders, baselines), run_dir, "torques.png")]
-    history = read_table(os.path.join(run_dir, "learning_history.csv"))
-    written.append(_save(_convergence(plt, summary, history, runs), run_dir, "convergence.png"))
-    written.append(_save(_loop(plt, runs, "interaction history"), run_dir, "interactions.png"))
+    before = set(plt.get_fignums())
+    try:
+        written = [_save(_phase_plane(plt, run_dir, summary, runs, folders, baselines), run_dir, "phase_plane.png"),
+                   _save(_torques(plt, summary, runs, folders, baselines), run_dir, "torques.png")]
+        history = read_table(os.path.join(run_dir, "learning_history.csv"))
+        written.append(_save(_convergence(plt, summary, history, runs), run_dir, "convergence.png"))
+        written.append(_save(_loop(plt, runs, "interaction history"), run_dir, "interactions.png"))
+    finally:
+        # A damaged file raises while a figure is half drawn: close it (only ours, not the caller's).
+        for number in set(plt.get_fignums()) - before:
+            plt.close(number)
     return written
 
 
