@@ -263,6 +263,6 @@ def _kernel_input(x: np.ndarray) -> np.ndarray:
     (numba compiles again for each layout and write flag; a set's rows may come as views)."""
     x = np.ascontiguousarray(x)
     if x.flags.writeable:
-        x = x.copy()
+        x = x.view()            # read-only without a copy; the caller's array stays writable
         x.setflags(write=False)
     return x
