@@ -274,7 +274,8 @@ def time_law(file: str, summary: dict, path, where: str) -> Trajectory:
 
 def rebuild_robot(run_dir: str, summary: dict, registry):
     """The robot from the run directory's own ``robot.urdf`` (a registered robot keeps its spec:
-    tool frame, locked joints, IK seed), so the export needs none of the original files."""
+    tool frame, locked joints, IK seed), so the export needs none of the original files; its
+    joints must be ``summary.json``'s ``joint_names``."""
     from topto.robots.robot import Robot
 
     urdf = os.path.join(run_dir, "robot.urdf")
@@ -285,8 +286,14 @@ def rebuild_robot(run_dir: str, summary: dict, registry):
     if not _robot_was_a_file(run_dir) and name in registry.names("robot"):
         spec = registry.get("robot", name)
     if spec is None:
-        return Robot(urdf, name=name)
-    return Robot(urdf, name=spec.name, tool_frame=spec.tool_frame, locked_joints=spec.locked_joints, spec=spec)
+        robot = Robot(urdf, name=name)
+    else:
+        robot = Robot(urdf, name=spec.name, tool_frame=spec.tool_frame, locked_joints=spec.locked_joints, spec=spec)
+    names = summary.get("joint_names")
+    if names != list(robot.joint_names):
+        raise ConfigError(f"{run_dir}/robot.urdf has joints {list(robot.joint_names)}, summary.json "
+                          f"{one_line(names, 200)}: the run directory was edited")
+    return robot
 
 
 def _robot_was_a_file(run_dir: str) -> bool:
@@ -362,10 +369,6 @@ def load_run_trajectory(run_dir: str, run: int | None = None, registry=None) -> 
     k, final, folder = select_run(run_dir, summary, run)
     reg = registry or get_registry()
     robot = rebuild_robot(run_dir, summary, reg)
-    names = summary.get("joint_names")
-    if names != list(robot.joint_names):
-        raise ConfigError(f"{run_dir}/robot.urdf has joints {list(robot.joint_names)}, summary.json "
-                          f"{one_line(names, 200)}: the run directory was edited")
     path = rebuild_path(run_dir, summary, robot, reg)
     period = check_number(summary.get("control_period"), "control_period", 0, lo_open=True, unit="s",
                           where=f"{where}: ")

@@ -24,7 +24,8 @@ import numpy as np
 
 from topto.core.errors import ConfigError
 
-__all__ = ["draw_figures", "read_table", "FIGURES", "integer_axis", "plain_axis"]
+__all__ = ["draw_figures", "read_table", "read_run_summary", "torque_ratios", "FIGURES", "integer_axis",
+           "plain_axis"]
 
 FIGURES = ("phase_plane.png", "torques.png", "convergence.png", "interactions.png")
 #: Fewer rows of history than this: a one-pass learner (one result), whose episode plot would be a dot.
@@ -48,6 +49,12 @@ def read_table(path: str) -> dict[str, np.ndarray] | None:
     return {name: data[:, k] for k, name in enumerate(header)}
 
 
+def torque_ratios(measured: dict[str, np.ndarray], summary: dict) -> np.ndarray:
+    """|τ|/τmax of a measurement table's ``tau_<joint>`` columns, ``(K, dof)`` in joint order."""
+    limits = np.asarray(summary["limits"]["torque"], dtype=float)
+    return np.abs(np.column_stack([measured[f"tau_{j}"] for j in summary["joint_names"]])) / limits
+
+
 def integer_axis(axis) -> None:
     """Ticks on whole numbers only (runs, cases): no "0.5 runs"."""
     from matplotlib.ticker import MaxNLocator
@@ -64,18 +71,25 @@ def plain_axis(axis) -> None:
     axis.set_major_formatter(formatter)
 
 
-def draw_figures(run_dir: str) -> list[str]:
-    """Draw every figure of ``run_dir`` into it; return the files written."""
+def read_run_summary(run_dir: str) -> dict:
+    """``summary.json`` of ``run_dir`` (ConfigError if there is none: not a run directory)."""
+    summary_file = os.path.join(run_dir, "summary.json")
+    if not os.path.isfile(summary_file):
+        raise ConfigError(f"{run_dir} is not a run directory (no summary.json)")
+    with open(summary_file, encoding="utf-8") as f:
+        return json.load(f)
+
+
+def draw_figures(run_dir: str, summary: dict | None = None) -> list[str]:
+    """Draw every figure of ``run_dir`` into it (from ``summary``, its ``summary.json`` if
+    already read); return the files written."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    summary_file = os.path.join(run_dir, "summary.json")
-    if not os.path.isfile(summary_file):
-        raise ConfigError(f"{run_dir} is not a run directory (no summary.json)")
-    with open(summary_file, encoding="utf-8") as f:
-        summary = json.load(f)
+    if summary is None:
+        summary = read_run_summary(run_dir)
     runs = summary.get("interactions") or []
     folders = [os.path.join(run_dir, "interactions", f"{r['k']:03d}") for r in runs]
     baselines = {name: os.path.join(run_dir, "baselines", name) for name in (summary.get("baselines") or {})
@@ -154,7 +168,6 @@ def _phase_plane(plt, run_dir, summary, runs, folders, baselines):
 
 def _torques(plt, summary, runs, folders, baselines):
     names = summary["joint_names"]
-    limits = np.asarray(summary["limits"]["torque"], dtype=float)
     # Each column's count is the run's own (judged with --torque-margin and --torque-filter, as
     # summary.json counts it); the red marks are the samples over τmax itself.
     series = []
@@ -171,7 +184,7 @@ def _torques(plt, summary, runs, folders, baselines):
     tables = [(f"{label}\n{'–' if count is None else count} samples over a limit", read_table(file))
               for label, count, file in series]
     tables = [(label, m) for label, m in tables if m is not None and m["t"].size]
-    ratios = [np.abs(np.column_stack([m[f"tau_{j}"] for j in names])) / limits for _, m in tables]
+    ratios = [torque_ratios(m, summary) for _, m in tables]
     peak = max([1.0] + [float(r.max()) for r in ratios])
     cols = max(1, len(tables))
     fig = plt.figure(figsize=(4.2 * cols + 0.8, 1.0 * len(names) + 3.2), layout="constrained")

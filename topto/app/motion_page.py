@@ -22,7 +22,6 @@ import os
 
 import numpy as np
 
-from topto.core.errors import ConfigError
 from topto.core.files import atomic_write_bytes
 
 __all__ = ["MOTION_PAGE", "write_motion_page", "FRAME_STEP", "MAX_FRAMES"]
@@ -44,7 +43,7 @@ def write_motion_page(run_dir: str, summary: dict, registry=None) -> str | None:
     """Write ``motion.html`` for the last run on the plant of ``run_dir``; return its path
     (None: no run was measured yet, nothing to show)."""
     from topto.app.export import rebuild_robot
-    from topto.app.figures import read_table
+    from topto.app.figures import read_table, torque_ratios
     from topto.plugins import get_registry
 
     runs = summary.get("interactions") or []
@@ -54,15 +53,11 @@ def write_motion_page(run_dir: str, summary: dict, registry=None) -> str | None:
     measured = read_table(os.path.join(run_dir, "interactions", f"{k:03d}", "measurement.csv"))
     if measured is None or measured["t"].size == 0:
         return None
+    robot = rebuild_robot(run_dir, summary, registry or get_registry())     # its joints are summary's
     names = list(summary["joint_names"])
-    robot = rebuild_robot(run_dir, summary, registry or get_registry())
-    if list(robot.joint_names) != names:
-        raise ConfigError(f"{run_dir}/robot.urdf has joints {list(robot.joint_names)}, summary.json {names}: "
-                          "the run directory was edited")
-    limits = np.asarray(summary["limits"]["torque"], dtype=float)
     t = measured["t"]
     q = np.column_stack([measured[f"q_{j}"] for j in names])
-    ratio = np.abs(np.column_stack([measured[f"tau_{j}"] for j in names])) / limits
+    ratio = torque_ratios(measured, summary)
     # The frame step from the samples themselves: a replayed log may be sampled at another rate.
     picked = _frames(t, float(np.median(np.diff(t))) if t.size > 1 else FRAME_STEP)
     final = summary.get("final") or {}
@@ -176,19 +171,18 @@ def _page(robot, names, t, q, ratio, picked, title) -> str:
                          name="|τ|/τmax", showlegend=False, hovertemplate="%{x}: %{y:.3f}<extra></extra>"),
                   row=1, col=2)
     animated = [*range(len(shapes) + 1), len(shapes) + 2]                         # the tool path stays
-    frames = []
+    frames, steps = [], []
     for n, i in enumerate(picked):
         label = f"{t[i]:.3f}"
         worst = int(np.argmax(ratio[i]))
         # Named by their index: two frames 0.4 ms apart would share a time label, and plotly
-        # keeps one frame per name.
-        frames.append({"name": str(n), "label": label, "data": traces_at(int(i)), "traces": animated,
+        # keeps one frame per name. The slider's step shows the time.
+        frames.append({"name": str(n), "data": traces_at(int(i)), "traces": animated,
                        "layout": {"title": {"text": f"{title}<br><sub>t = {label} s — highest |τ|/τmax "
                                                     f"{ratio[i, worst]:.3f} ({names[worst]})</sub>"}}})
+        steps.append({"label": label, "method": "animate",
+                      "args": [[str(n)], {"frame": {"duration": 0, "redraw": True}, "mode": "immediate"}]})
     step_ms = 1e3 * float(np.median(np.diff(t[picked]))) if picked.size > 1 else 10.0
-    steps = [{"label": f.pop("label"), "method": "animate",
-              "args": [[f["name"]], {"frame": {"duration": 0, "redraw": True}, "mode": "immediate"}]}
-             for f in frames]
 
     def play(factor: int) -> dict:
         return {"frame": {"duration": step_ms * factor, "redraw": True}, "transition": {"duration": 0},

@@ -8,10 +8,9 @@ writes none for its cases: ``topto report`` on the case to be looked at).
 from __future__ import annotations
 
 import html
-import json
 import os
 
-from topto.app.figures import FIGURES, draw_figures
+from topto.app.figures import FIGURES, draw_figures, read_run_summary
 from topto.app.motion_page import MOTION_PAGE, write_motion_page
 from topto.core.errors import ToptoError, first_line
 from topto.core.files import atomic_write_bytes
@@ -39,9 +38,8 @@ def write_report(run_dir: str, *, motion: bool = True, registry=None, warn=None)
     not keep the rest from being written: ``report.html`` says why, and so does ``warn`` (a
     callable taking one line), if given.
     """
-    files = draw_figures(run_dir)
-    with open(os.path.join(run_dir, "summary.json"), encoding="utf-8") as f:
-        summary = json.load(f)
+    summary = read_run_summary(run_dir)
+    files = draw_figures(run_dir, summary)
     page, missing = None, None
     if motion:
         try:
