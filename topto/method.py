@@ -92,6 +92,8 @@ class Method:
         margin, window: Judging of the samples (:func:`~topto.updates.violations.find_violations`).
         go_on_after_trip: A torque trip is a violation to learn from (else the method stops).
         progress: ``progress(episodes_done, episode_cap)`` while learning.
+        jerk: Per-joint jerk limits [rad/s³] every run's trajectory is kept within (None: none),
+            :meth:`~topto.learners.base.LearnResult.jerk_limited`.
     """
 
     problem: PhaseProblem
@@ -107,6 +109,7 @@ class Method:
     go_on_after_trip: bool = False
     progress: Callable[[int, int], None] | None = None
     observer: Observer = field(default_factory=Observer)
+    jerk: np.ndarray | None = None
     _update_s: float = field(default=0.0, init=False, repr=False)     # the update's time, counted in the relearn
 
     def run(self, step1: LearnResult | None = None, history: Sequence[Run] = ()) -> Outcome:
@@ -129,7 +132,7 @@ class Method:
                     learned = self._relearn(problem, runs[-1])
                 k = len(runs)
                 say(f"run {k} on plant {self.plant.name}")
-                run = self._execute(k, learned, verifying)
+                run = self._execute(k, learned, verifying, problem)
                 clean = clean_streak(runs + [run])
                 last, improved, stop = clean > self.verify or k + 1 >= self.max_runs, None, None
                 try:                         # the run is kept whatever its update does
@@ -217,8 +220,15 @@ class Method:
         finally:
             self._update_s += time.perf_counter() - t0
 
-    def _execute(self, k: int, learned: LearnResult, verifying: bool) -> Run:
-        """Run ``learned``'s trajectory on the plant and judge what it measured (no marks yet)."""
+    def _execute(self, k: int, learned: LearnResult, verifying: bool, problem: PhaseProblem) -> Run:
+        """Run ``learned``'s trajectory on the plant (within the jerk limits, if any, and
+        ``problem``'s rows) and judge what it measured (no marks yet)."""
+        if self.jerk is not None:
+            try:
+                learned = learned.jerk_limited(self.problem, self.path, self.jerk, problem.constraints)
+            except (ToptoError, ValueError) as exc:
+                raise Stop("relearn-failed", LearningError(f"run {k}: {first_line(exc)}"), None,
+                           f"run {k}: {first_line(exc)}") from None
         trajectory = learned.trajectory(self.problem, self.path)
         t0 = time.perf_counter()
         fault: PlantError | None = None

@@ -7,8 +7,10 @@ import os
 import numpy as np
 
 from topto.baselines import ORACLES, run_baseline
+from topto.core.constraints import KinematicConstraints
 from topto.core.errors import LearningError, MeasurementPending, PlantError, ToptoError, first_line
 from topto.core.files import write_csv
+from topto.core.jerk import jerk_limited
 from topto.runs.layout import trajectory_columns
 from topto.updates.violations import find_violations
 
@@ -23,15 +25,28 @@ def run_on_plant(name: str, path, limits, robot, grid, plant, out: str, *, margi
     """Plan ``name`` on the nominal model (the oracles on the plant's own dynamics), run it on
     the plant (wrapped: through the safety gate and the torque trip), and report what the plant
     measured, judged as the loop judges its runs (``margin``, ``window``). ``oracle-verified``
-    is then planned again on derated torque limits until its run is clean."""
+    is then planned again on derated torque limits until its run is clean.
+
+    With a jerk limit (``limits["jerk"]``), each plan is run as topto runs its own: averaged over
+    the shortest window that keeps it within the limit (:func:`~topto.core.jerk.jerk_limited`; the
+    safety gate refuses anything else); ``T_planned`` is then the planner's own T."""
     dynamics = plant.true_dynamics() if name in ORACLES else None
+    jerk = limits.get("jerk")
+    kinematic = KinematicConstraints(path, limits["velocity"], limits["acceleration"])
+
+    def runnable(trajectory):
+        return trajectory if jerk is None else jerk_limited(trajectory, jerk, kinematic)
+
     try:
         result = run_baseline(name, path, limits, robot.model, tuple(grid), dynamics=dynamics)
+        executed = runnable(result.trajectory)
     except ToptoError as exc:
         return {"error": first_line(exc)}
-    record = {"T": result.trajectory.duration, "plan_s": result.plan_s,
+    record = {"T": executed.duration, "plan_s": result.plan_s,
               "model": "the plant's own" if name in ORACLES else "nominal",
               "model_peak_ratio": result.model_peak_ratio.tolist(), "limit_shrink": result.shrink}
+    if jerk is not None:
+        record.update(T_planned=result.trajectory.duration, jerk_window=executed.window)
 
     def judged(trajectory):
         try:
@@ -44,12 +59,13 @@ def run_on_plant(name: str, path, limits, robot, grid, plant, out: str, *, margi
         return measurement, find_violations(trajectory, measurement, limits["torque"], margin=margin, window=window)
 
     try:
-        trajectory = result.trajectory
+        trajectory = executed
         measurement, violations = judged(trajectory)
         if name == "oracle-verified":
             def plan(factor):
                 derated = {**limits, "torque": np.asarray(limits["torque"], float) * factor}
-                return run_baseline(name, path, derated, robot.model, tuple(grid), dynamics=dynamics).trajectory
+                return runnable(run_baseline(name, path, derated, robot.model, tuple(grid),
+                                             dynamics=dynamics).trajectory)
             trajectory, measurement, violations, derating = _derated_until_clean(plan, judged, trajectory,
                                                                                 measurement, violations, margin)
             record.update(derating, T=trajectory.duration)

@@ -264,8 +264,13 @@ def time_law(file: str, summary: dict, path, where: str) -> Trajectory:
         if len(refined) == 1:
             raise ValueError("half a refined time law")
         result = meta.get("result") if isinstance(meta.get("result"), dict) else {}
+        window = result.get("window", 0.0)
+        if isinstance(window, bool) or not isinstance(window, (int, float)) or not 0.0 <= window < np.inf:
+            raise ValueError("its averaging window is not a number ≥ 0")
+        if window > 0.0 and not refined:
+            raise ValueError("an averaged time law without its refined law")
         learned = LearnResult(str(result.get("learner", "")), index, float(result.get("T", 0.0)),
-                              str(result.get("status", "")), **refined)
+                              str(result.get("status", "")), **refined, window=float(window))
         return learned.trajectory(SimpleNamespace(grid=grid), path)
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"{file} holds no time law of this run ({first_line(exc)}); the run directory was edited"

@@ -15,11 +15,11 @@ Two formats, told apart by the file's extension:
           has_effort_limits: true                 # ros2_control
           max_effort: 104                         # [N·m]
 
-  A ``max_*`` counts only under ``has_*: true``, as MoveIt and ros2_control read it; jerk,
-  deceleration, position and soft limits are read (checked where ``has_*`` is true) and not
-  used: topto has no such limits yet.
+  A ``max_*`` counts only under ``has_*: true``, as MoveIt and ros2_control read it; jerk
+  (``max_jerk`` [rad/s³]) is used like ``--jerk-limit``; deceleration, position and soft limits
+  are read (checked where ``has_*`` is true) and not used: topto has no such limits yet.
 - ``.toml``: one table per joint with any of ``velocity`` [rad/s], ``acceleration``
-  [rad/s²], ``torque`` [N·m] and ``jerk`` [rad/s³] (checked, not used)::
+  [rad/s²], ``torque`` [N·m] and ``jerk`` [rad/s³]::
 
       [joint1]
       velocity = 2.0
@@ -29,7 +29,8 @@ Every joint of the robot must be in the file, and every name in it must be a joi
 robot (the joints a robot locks, such as Panda's fingers in its MoveIt file, are ignored).
 A quantity the file gives for some joints only takes the base list (``--config``'s
 ``[limits]``) or else the robot's own limit for the others; a quantity it gives for no
-joint is not returned (the robot's default). Every fault is one ``ConfigError`` line.
+joint is not returned (the robot's default; for jerk: none). Jerk, which has no default,
+must be given for every joint or for none. Every fault is one ``ConfigError`` line.
 """
 
 from __future__ import annotations
@@ -43,14 +44,14 @@ from topto.core.errors import ConfigError, parse_toml, read_text
 __all__ = ["QUANTITIES", "read_limits", "limits_for_robot", "resolve_limits_file"]
 
 #: The limits topto uses, as ``PlanConfig`` fields, with their units.
-QUANTITIES = {"velocity": "rad/s", "acceleration": "rad/s²", "torque": "N·m"}
+QUANTITIES = {"velocity": "rad/s", "acceleration": "rad/s²", "torque": "N·m", "jerk": "rad/s³"}
 
 #: MoveIt ``joint_limits.yaml``: ``has_*`` flag → (its ``max_*`` key, the topto quantity or None: not used, unit).
 _YAML_LIMITS = {
     "has_velocity_limits": ("max_velocity", "velocity", "rad/s"),
     "has_acceleration_limits": ("max_acceleration", "acceleration", "rad/s²"),
     "has_effort_limits": ("max_effort", "torque", "N·m"),
-    "has_jerk_limits": ("max_jerk", None, "rad/s³"),
+    "has_jerk_limits": ("max_jerk", "jerk", "rad/s³"),
     "has_deceleration_limits": ("max_deceleration", None, "rad/s²"),
 }
 #: Other per-joint keys of ros2_control's ``joint_limits`` (position and soft limits): accepted, not used.
@@ -62,7 +63,7 @@ _YAML_IGNORED_TOP = ("default_velocity_scaling_factor", "default_acceleration_sc
 
 #: TOML keys → the topto quantity (None: checked, not used) and the unit.
 _TOML_KEYS = {"velocity": ("velocity", "rad/s"), "acceleration": ("acceleration", "rad/s²"),
-              "torque": ("torque", "N·m"), "jerk": (None, "rad/s³")}
+              "torque": ("torque", "N·m"), "jerk": ("jerk", "rad/s³")}
 
 # PyYAML reads YAML 1.1, where ``1e3`` (no dot) is a string; YAML 1.2 readers (ROS's yaml-cpp) read a number.
 _EXPONENT = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)[eE][-+]?\d+")
@@ -187,7 +188,7 @@ def _load_toml(text: str, file: str) -> dict:
 
 def read_limits(file: str) -> dict[str, dict[str, float]]:
     """The limits a file gives: joint name → {quantity: value} (``velocity``, ``acceleration``,
-    ``torque``; jerk and the other unused limits checked and dropped).
+    ``torque``, ``jerk``; the unused limits checked and dropped).
 
     Raises:
         ConfigError: unreadable or malformed file, unknown key, a value that is not a number > 0.
@@ -234,6 +235,10 @@ def limits_for_robot(file: str, robot, base: dict | None = None, skip=()) -> dic
             out[quantity] = [given[j][quantity] for j in names]
             continue
         fallback = base.get(quantity)
+        if fallback is None and quantity == "jerk":
+            lacking = ", ".join(j for j in names if quantity not in given[j])
+            raise ConfigError(f"{file}: jerk limits for some joints only (none for {lacking}), and jerk has no "
+                              f"default: give every joint's, or --jerk-limit")
         if fallback is None:
             # Only this quantity's default is wanted: the others are given placeholders.
             others = {q: [1.0] * robot.dof for q in QUANTITIES if q != quantity}

@@ -158,6 +158,10 @@ class PlanConfig:
                                               help="Joint acceleration limits, comma-separated.")
     torque: list[float] | None = option(None, kind="numbers", unit="N·m", flag="--torque-limit", table="limits",
                                         shown="the robot's, else URDF", help="Torque limits, comma-separated.")
+    jerk: list[float] | None = option(None, kind="numbers", unit="rad/s³", flag="--jerk-limit", table="limits",
+                                      shown="none",
+                                      help="Joint jerk limits, comma-separated: every trajectory run is kept within "
+                                           "them at every control sample.")
     control_period: float = option(1e-3, kind="number", lo=MIN_CONTROL_PERIOD, hi=MAX_CONTROL_PERIOD, unit="s",
                                    label="control period", help="Control period.")
     learner_options: dict = option({}, kind="table", flag="--learner-opt",

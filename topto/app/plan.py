@@ -92,7 +92,7 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
                               f"continue them with --resume {out}, or choose another --out")
         say(f"loading robot {config.robot}")
         robot = load_robot(config.robot, checked.registry)
-        limits = resolve_limits(robot, config.velocity, config.acceleration, config.torque)
+        limits = resolve_limits(robot, config.velocity, config.acceleration, config.torque, config.jerk)
         say(f"building path {config.path}")
         path = checked.path(robot)
         constraints = create(checked, "constraints", path, velocity=limits["velocity"],
@@ -107,7 +107,8 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         learner = learner_for(checked, config)
         # An update plans to the limit a run is judged against: --torque-margin below the torque limit.
         judged = np.asarray(limits["torque"], dtype=float) * (1.0 - config.torque_margin)
-        checked.update.prepare(UpdateContext(robot, path, limits["velocity"], limits["acceleration"], judged))
+        checked.update.prepare(UpdateContext(robot, path, limits["velocity"], limits["acceleration"], judged,
+                                             limits.get("jerk")))
         digest = fingerprint(problem, robot, path.derivatives(problem.grid.s)[0], limits)
         if not resume or not os.path.isfile(os.path.join(out, PLAN_FILE)):
             write_json(os.path.join(out, PLAN_FILE), record)     # what --resume will run again
@@ -131,7 +132,7 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
                 recorder.restore(earlier.runs)
             method = Method(problem, learner, path, plant, checked.update, limits["torque"],
                             config.max_interactions, config.verify, config.torque_margin, config.torque_filter,
-                            config.on_trip == "mark", progress, recorder)
+                            config.on_trip == "mark", progress, recorder, jerk=limits.get("jerk"))
             try:
                 outcome = method.run(earlier.step1, earlier.runs)
             except KeyboardInterrupt:

@@ -28,7 +28,7 @@ __all__ = ["Checked", "preflight", "create", "learner_for", "plant_context", "lo
 #: Plant arguments set by topto itself (from the plant context), with the option that sets them.
 RESERVED_PLANT_OPTIONS = {
     "robot": "--robot", "control_period": "--control-period", "seed": "--seed", "mismatch": "--mismatch",
-    "torque_limit": "--torque-limit", "velocity_limit": "--vel-limit", "run_dir": "--out",
+    "torque_limit": "--torque-limit", "velocity_limit": "--vel-limit", "jerk_limit": "--jerk-limit", "run_dir": "--out",
     "torque_ceiling": "--torque-trip", "trip": "--torque-trip", "on_trip": "--on-trip",
 }
 
@@ -134,7 +134,8 @@ def learner_for(checked: Checked, config: PlanConfig) -> Learner:
 def plant_context(config: PlanConfig, robot, limits: dict, profile, run_dir: str) -> PlantContext:
     """The context every plant is created with."""
     return PlantContext(robot, config.control_period, config.seed, limits["torque"], limits["velocity"],
-                        limits["acceleration"], profile, run_dir, config.torque_trip, config.on_trip)
+                        limits["acceleration"], profile, run_dir, config.torque_trip, config.on_trip,
+                        limits.get("jerk"))
 
 
 def load_path(config: PlanConfig, robot, registry=None) -> Path:

@@ -1,8 +1,9 @@
 """The check a trajectory passes before any plant receives it.
 
-Nothing over a joint position, velocity or acceleration limit is ever sent to a
+Nothing over a joint position, velocity, acceleration or jerk limit is ever sent to a
 plant: the trajectory is sampled at the plant's own control period and every
-sample is compared with the limits.
+sample is compared with the limits. Jerk is the finite difference of the sampled q̈
+(from rest before the first sample), what a drive that differentiates its reference sees.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from topto.core.errors import ConfigError, ToptoError
+from topto.core.jerk import jerk_of
 from topto.core.problem import _human, available_memory
 
 __all__ = ["SafetyError", "kinematic_violation", "check_before_execution", "check_sample_count", "MAX_SAMPLES"]
@@ -23,22 +25,25 @@ class SafetyError(ToptoError):
 
 
 def kinematic_violation(sample, joint_names, position_lower, position_upper, velocity,
-                        acceleration, tolerance: float = 0.0) -> str | None:
+                        acceleration, tolerance: float = 0.0, jerk=None) -> str | None:
     """The worst limit violation of ``sample`` as a sentence, or None if there is none.
 
     Args:
         sample: A :class:`~topto.core.trajectory.TrajectorySample`.
         position_lower, position_upper: Joint position limits [rad].
         velocity, acceleration: Joint velocity [rad/s] and acceleration [rad/s²] limits.
-        tolerance: Relative slack on velocity and acceleration (0: none).
+        tolerance: Relative slack on velocity, acceleration and jerk (0: none).
+        jerk: Joint jerk limits [rad/s³] (None: none), checked on :func:`~topto.core.jerk.jerk_of`.
     """
     checks: list[tuple[str, np.ndarray, np.ndarray, str, np.ndarray | None]] = []
     lower, upper = np.asarray(position_lower, float), np.asarray(position_upper, float)
     below = np.where(np.isfinite(lower), lower - sample.q, -np.inf)
     above = np.where(np.isfinite(upper), sample.q - upper, -np.inf)
     checks.append(("position", np.maximum(below, above), sample.q, "rad", None))
-    for what, values, limit, unit in (("velocity", sample.qd, velocity, "rad/s"),
-                                      ("acceleration", sample.qdd, acceleration, "rad/s²")):
+    kinds = [("velocity", sample.qd, velocity, "rad/s"), ("acceleration", sample.qdd, acceleration, "rad/s²")]
+    if jerk is not None:
+        kinds.append(("jerk", jerk_of(sample), jerk, "rad/s³"))
+    for what, values, limit, unit in kinds:
         limit = np.asarray(limit, float)
         checks.append((what, np.abs(values) - limit * (1 + tolerance), values, unit, limit))
     worst = None
@@ -58,7 +63,8 @@ def check_before_execution(sample, robot, limits: dict) -> None:
     ``sample`` is the trajectory sampled at the plant's control period (or finer).
     """
     problem = kinematic_violation(sample, robot.joint_names, robot.position_lower,
-                                  robot.position_upper, limits["velocity"], limits["acceleration"])
+                                  robot.position_upper, limits["velocity"], limits["acceleration"],
+                                  jerk=limits.get("jerk"))
     if problem:
         raise SafetyError(f"not sent to the plant: {problem}")
 

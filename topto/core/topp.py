@@ -36,6 +36,7 @@ import numpy as np
 
 from topto.core.constraints import MAX_FRACTIONS, ConstraintSet, KinematicConstraints
 from topto.core.errors import LearningError
+from topto.core.jerk import ROW_PERIOD, AveragedLaw, jerk_limited, row_ratios
 from topto.core.jit import njit
 from topto.core.path import Path
 from topto.core.trajectory import Trajectory
@@ -232,7 +233,7 @@ def _segment_excess(constraints, trajectory: Trajectory, segments: np.ndarray, f
 
 
 def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, smooth: float = 0.0,
-                 tightenings: int = TIGHTENINGS) -> Trajectory:
+                 tightenings: int = TIGHTENINGS, jerk=None) -> Trajectory:
     """The time-optimal time law of ``path`` under ``constraints``, from rest to rest.
 
     Args:
@@ -242,6 +243,9 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
         smooth: Average the law's path position over this window in time [s] (:func:`smoothed`),
             the bounds drawn in where the average goes over a row and the law solved again.
         tightenings: Most solves (what a row still exceeds after them slows the whole law).
+        jerk: Per-joint jerk limits [rad/s³] (None: none): the law is averaged over the shortest
+            window that keeps them (:class:`~topto.core.jerk.AveragedLaw`, replacing ``smooth``),
+            the bounds drawn in where the average goes over a row, as with ``smooth``.
 
     Raises:
         LearningError: the rows leave no motion somewhere on the path.
@@ -258,7 +262,10 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
             k = int(np.argmax(x[1:-1] <= 0.0)) + 1
             raise LearningError(f"the constraints leave no motion at s = {s[k]:.4g}")
         trajectory = Trajectory(path, s, np.sqrt(x))
-        if smooth > 0.0:
+        if jerk is not None:
+            trajectory = jerk_limited(trajectory, jerk)
+            between = averaged_excess(constraints, trajectory, s)
+        elif smooth > 0.0:
             trajectory = smoothed(trajectory, smooth)
             between = _excess_by_point(constraints, trajectory, s)
         else:
@@ -267,6 +274,8 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
             break
         over = np.where(between > 1.0, between * (1.0 + 1e-6), 1.0)
         shrink *= np.maximum(np.r_[over, 1.0], np.r_[1.0, over])
+    if isinstance(trajectory, AveragedLaw):
+        return _scaled_averaged(trajectory, between.max(initial=0.0))
     dense = between if smooth <= 0.0 else kinematic_excess(constraints, trajectory, s.size)
     excess = max(row_excess(constraints, trajectory), dense.max(initial=0.0))
     if not np.isfinite(excess):
@@ -276,6 +285,35 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
         scale = (1.0 - 1e-9) / excess
         trajectory = Trajectory(path, trajectory.s, trajectory.sd * np.sqrt(scale))
     return trajectory
+
+
+def _scaled_averaged(law: AveragedLaw, excess: float) -> AveragedLaw:
+    """``law`` slowed as a whole by what its rows still exceed (ṡ / k, window × k: the same
+    law in a slower time, its row values × 1/k², its jerk × 1/k³)."""
+    if not np.isfinite(excess):
+        raise LearningError("the constraints leave no motion somewhere on the path (a row allows rest only)")
+    if excess <= 1.0:
+        return law
+    assert law.plan is not None
+    k = np.sqrt(excess / (1.0 - 1e-9))
+    return AveragedLaw.of(Trajectory(law.path, law.plan.s, law.plan.sd / k), law.window * k)
+
+
+def averaged_excess(constraints: ConstraintSet, law: AveragedLaw, s: np.ndarray) -> np.ndarray:
+    """Largest row ratio of the averaged ``law``, sampled at :data:`~topto.core.jerk.ROW_PERIOD`,
+    over each segment of the uniform points ``s``, widened by the path length the window spans
+    (half of it each side: the average at a point mixes the plan's states that far away)."""
+    sample = law.sample(ROW_PERIOD)
+    own = row_ratios(constraints, sample)
+    index = np.clip((sample.s * (s.size - 1)).astype(np.int64), 0, s.size - 2)
+    worst = np.zeros(s.size - 1)
+    np.maximum.at(worst, index, own)
+    reach = int(np.ceil(0.5 * law.window * float(sample.sd.max(initial=0.0)) * (s.size - 1))) + 1
+    widened = worst.copy()
+    for k in range(1, min(reach, s.size - 1) + 1):
+        widened[k:] = np.maximum(widened[k:], worst[:-k])
+        widened[:-k] = np.maximum(widened[:-k], worst[k:])
+    return widened
 
 
 def _excess_by_point(constraints: ConstraintSet, trajectory: Trajectory, s: np.ndarray) -> np.ndarray:

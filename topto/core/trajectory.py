@@ -107,6 +107,14 @@ class Trajectory:
         """Trajectory time T [s]."""
         return float(np.sum(self.segment_dt))
 
+    def states_at(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """``(ṡ [1/s], s̈ [1/s²])`` where the law passes the path points ``s`` (s̈ of the segment
+        each point lies in)."""
+        s = np.asarray(s, dtype=float)
+        sd = np.sqrt(np.maximum(np.interp(s, self.s, self.sd ** 2), 0.0))
+        seg = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, self.s.size - 2)
+        return sd, self.segment_sdd[seg]
+
     def sample(self, dt: float = 1e-3) -> TrajectorySample:
         """Sample at ``t = 0, dt, 2 dt, …`` up to the first sample at or after T.
 

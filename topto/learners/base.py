@@ -11,6 +11,7 @@ from typing import Any, Callable, ClassVar, Union
 
 import numpy as np
 
+from topto.core.jerk import AveragedLaw, jerk_limited
 from topto.core.problem import PhaseProblem
 from topto.core.topp import time_optimal
 from topto.core.trajectory import Trajectory
@@ -44,6 +45,9 @@ class LearnResult:
         refined_s, refined_sd: The time law that replaced the grid's (a continuous solve on the
             problem's constraints, :func:`~topto.core.topp.time_optimal`): columns [-] and ṡ [1/s];
             None when the grid's time law is the one to run. ``T`` is then the refined one's.
+        window: The law is run averaged over this window in time [s] (0: as it is), which keeps
+            it within jerk limits (:func:`~topto.core.jerk.limit_jerk`; a slowing it needed is in
+            ``refined_sd``); ``T`` is then the averaged law's.
     """
 
     learner: str
@@ -60,6 +64,7 @@ class LearnResult:
     state: Any = None
     refined_s: np.ndarray | None = None
     refined_sd: np.ndarray | None = None
+    window: float = 0.0
 
     @property
     def converged(self) -> bool:
@@ -70,10 +75,25 @@ class LearnResult:
         return self.status == "episode-cap"
 
     def trajectory(self, problem: PhaseProblem, path) -> Trajectory:
-        """The learnt time law on ``path`` (the refined one, if any)."""
+        """The learnt time law on ``path`` (the refined one, if any; averaged over ``window``)."""
         if self.refined_s is not None and self.refined_sd is not None:
-            return Trajectory(path, self.refined_s, self.refined_sd)
-        return Trajectory(path, problem.grid.s, problem.grid.sd[self.path])
+            law = Trajectory(path, self.refined_s, self.refined_sd)
+        else:
+            law = Trajectory(path, problem.grid.s, problem.grid.sd[self.path])
+        return AveragedLaw.of(law, self.window) if self.window > 0.0 else law
+
+    def jerk_limited(self, problem: PhaseProblem, path, jerk, constraints=None) -> "LearnResult":
+        """This result run averaged over the shortest window (and slowed as little as needed) that
+        keeps its law within the per-joint ``jerk`` limits [rad/s³] and ``constraints``' rows
+        (:func:`~topto.core.jerk.limit_jerk`); itself when it already is; its time counts in ``learn_s``."""
+        if self.window > 0.0:
+            return self
+        t0 = time.perf_counter()
+        plan = self.trajectory(problem, path)
+        law = jerk_limited(plan, jerk, constraints)
+        assert law.plan is not None
+        return dataclasses.replace(self, refined_s=plan.s, refined_sd=law.plan.sd, window=law.window, T=law.duration,
+                                   learn_s=self.learn_s + time.perf_counter() - t0)
 
 
     def refined(self, problem: PhaseProblem, path) -> "LearnResult":
@@ -87,7 +107,10 @@ class LearnResult:
         # A constraint set may plan its own time law on its rows (an update's smoothed plan).
         own = getattr(problem.constraints, "time_law", None)
         law = own(path) if callable(own) else time_optimal(problem.constraints, path)
-        return dataclasses.replace(self, refined_s=law.s, refined_sd=law.sd, T=law.duration,
+        # An averaged law (jerk limits) is kept as its plan and window: exactly the law to run.
+        window = law.window if isinstance(law, AveragedLaw) else 0.0
+        law_s, law_sd = (law.plan.s, law.plan.sd) if isinstance(law, AveragedLaw) and law.plan else (law.s, law.sd)
+        return dataclasses.replace(self, refined_s=law_s, refined_sd=law_sd, T=law.duration, window=window,
                                    learn_s=self.learn_s + time.perf_counter() - t0)
 
 

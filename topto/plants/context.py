@@ -40,6 +40,7 @@ class PlantContext:
         run_dir: The run directory (a plant that hands trajectories out writes there).
         torque_trip: Torque ceiling × the torque limit at which a run is cut off [-].
         on_trip: ``stop`` or ``mark`` (see :data:`TRIP_POLICIES`).
+        jerk_limit: Per-joint jerk limits [rad/s³], shape ``(dof,)``, or None (no jerk limit).
     """
 
     robot: Robot
@@ -52,11 +53,14 @@ class PlantContext:
     run_dir: str | None = None
     torque_trip: float = DEFAULT_TORQUE_TRIP
     on_trip: str = "stop"
+    jerk_limit: np.ndarray | None = None
 
     def __post_init__(self):
         dof = self.robot.dof
         for name in ("torque_limit", "velocity_limit", "acceleration_limit"):
             object.__setattr__(self, name, frozen_array(getattr(self, name), name, shape=(dof,)))
+        if self.jerk_limit is not None:
+            object.__setattr__(self, "jerk_limit", frozen_array(self.jerk_limit, "jerk_limit", shape=(dof,)))
 
     @property
     def torque_ceiling(self) -> np.ndarray:

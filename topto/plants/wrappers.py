@@ -77,7 +77,7 @@ class PlantWrapper(Plant):
 
 
 class SafetyGate(PlantWrapper):
-    """Refuses (:class:`~topto.core.safety.SafetyError`) a trajectory over a kinematic limit,
+    """Refuses (:class:`~topto.core.safety.SafetyError`) a trajectory over a kinematic limit (jerk included),
     and (:class:`~topto.core.errors.PlantError`) a measurement that does not cover the run.
 
     Args:
@@ -98,7 +98,7 @@ class SafetyGate(PlantWrapper):
         """Raise SafetyError if ``trajectory`` must not be sent (or ConfigError if it is absurdly long)."""
         ctx = self.context
         check_sample_count(trajectory, ctx.robot.dof, self.period)
-        limits = {"velocity": ctx.velocity_limit, "acceleration": ctx.acceleration_limit}
+        limits = {"velocity": ctx.velocity_limit, "acceleration": ctx.acceleration_limit, "jerk": ctx.jerk_limit}
         check_before_execution(trajectory.sample(self.period), ctx.robot, limits)
 
     def execute(self, trajectory: Trajectory) -> Measurement:

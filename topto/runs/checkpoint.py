@@ -136,6 +136,9 @@ def load_learned(file: str, fingerprint: str, learner, state_file: str | None = 
             raise ValueError("path is not velocity indices")
         if not isinstance(values.get("T"), (int, float)) or isinstance(values.get("T"), bool):
             raise ValueError("T is not a number")
+        window = values.get("window", 0.0)
+        if isinstance(window, bool) or not isinstance(window, (int, float)) or not 0.0 <= window < np.inf:
+            raise ValueError("window is not a number ≥ 0")
         optional = {k: arrays[k] for k in _OPTIONAL_ARRAYS if k in arrays}
         if optional and (len(optional) != 2 or optional["refined_s"].shape != optional["refined_sd"].shape
                          or optional["refined_s"].ndim != 1 or optional["refined_s"].dtype.kind != "f"

@@ -109,6 +109,8 @@ class UpdateContext:
         path: The path.
         velocity, acceleration: Per-joint limits [rad/s], [rad/s²].
         torque: Per-joint torque a run is judged against [N·m]: the limit less ``--torque-margin``.
+        jerk: Per-joint jerk limits [rad/s³] every run is kept within (None: none); an update that
+            plans its own time laws plans them within (:func:`~topto.core.jerk.jerk_limited`).
     """
 
     robot: Robot
@@ -116,6 +118,7 @@ class UpdateContext:
     velocity: np.ndarray
     acceleration: np.ndarray
     torque: np.ndarray
+    jerk: np.ndarray | None = None
 
 
 class Update(abc.ABC):

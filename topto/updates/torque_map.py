@@ -46,6 +46,7 @@ import numpy as np
 from topto.core.checks import check_number
 from topto.core.constraints import LIMIT_MARGIN, KinematicConstraints, LinearRows
 from topto.core.errors import ConfigError, InfeasiblePath, LearningError
+from topto.core.jerk import AveragedLaw, jerk_limited
 from topto.core.problem import PhaseProblem
 from topto.core.topp import TIGHTENINGS, time_optimal
 from topto.core.trajectory import Trajectory
@@ -105,12 +106,14 @@ class TorqueMapConstraints(KinematicConstraints):
         margin_up, margin_down: Margins below the upper and above the lower limit on the points
             ``reference[0]``, each ``(P, dof)`` [N·m].
         smooth: Window the time law on these rows is averaged over [s] (:meth:`time_law`).
+        jerk: Per-joint jerk limits [rad/s³] the time law keeps (None: none); they set its
+            averaging window instead of ``smooth`` (:func:`_solved`).
     """
 
     name = "torque-map"
 
     def __init__(self, path, velocity, acceleration, *, torque, torque_map: TorqueMap, reference,
-                 margin_up, margin_down, smooth: float = 0.0):
+                 margin_up, margin_down, smooth: float = 0.0, jerk=None):
         super().__init__(path, velocity, acceleration)
         self.torque = np.asarray(torque, dtype=float)
         self.map = torque_map
@@ -119,12 +122,13 @@ class TorqueMapConstraints(KinematicConstraints):
         #: The time law the update planned on these rows (what the loop runs), if any.
         self.plan: Trajectory | None = None
         self.smooth = float(smooth)
+        self.jerk = None if jerk is None else np.asarray(jerk, dtype=float)
 
     def time_law(self, path) -> Trajectory:
         """The time law to run on these rows: the update's plan, or the continuous solve smoothed."""
         if self.plan is not None and path is self.path:
             return self.plan
-        return time_optimal(self, path, smooth=self.smooth)
+        return _solved(self, path, self.smooth, self.jerk)
 
     def _at(self, table: np.ndarray, s: np.ndarray) -> np.ndarray:
         return _at_points(self.ref_s, table, s)
@@ -296,7 +300,8 @@ class TorqueMapUpdate(Update):
         self._check_feasible(fit, samples, s)
         # Each window the plan may be averaged over, the fastest plan kept: smoothing costs about
         # its window in T, and pays only where the transients it removes were the margin.
-        windows = sorted({0.0, self.smooth}) if tracking_error(samples, ctx.path) else [0.0]
+        # With jerk limits every plan is averaged over the window they need instead.
+        windows = sorted({0.0, self.smooth}) if tracking_error(samples, ctx.path) and ctx.jerk is None else [0.0]
         return _Evidence(fit, loop, s, (up, down), measured, period, windows)
 
     def _plan_on(self, evidence: "_Evidence", newest: Run,
@@ -352,7 +357,7 @@ class TorqueMapUpdate(Update):
         except LearningError:
             targets = list(also)
         steps = [self._between(e, clean, fast, allowed, envelope) for fast in targets
-                 if fast.duration < clean.duration for envelope in (False, True)]
+                 if _plan_of(fast).duration < _plan_of(clean).duration for envelope in (False, True)]
         found = [step for step in steps if step is not None]
         return min(found, key=lambda step: step[1].duration) if found else None
 
@@ -369,14 +374,18 @@ class TorqueMapUpdate(Update):
         without, a step also slows the law where the clean run was faster, which can be what
         lets it go further elsewhere (cosine/``mild``: 1.1% faster than the envelope's step)."""
         ctx, e = self._ctx(), evidence
-        columns = _common_columns(clean.s, fast.s)
-        slow_x = np.interp(columns, clean.s, clean.sd ** 2)
-        fast_x = np.interp(columns, fast.s, fast.sd ** 2)
+        # Averaged laws (jerk limits) are mixed by their plans, and each mix is run averaged.
+        clean_plan, fast_plan = (_plan_of(law) for law in (clean, fast))
+        columns = _common_columns(clean_plan.s, fast_plan.s)
+        slow_x = np.interp(columns, clean_plan.s, clean_plan.sd ** 2)
+        fast_x = np.interp(columns, fast_plan.s, fast_plan.sd ** 2)
         if envelope:
             columns, slow_x, fast_x = _upper_envelope(columns, slow_x, fast_x)
+        kinematic = KinematicConstraints(ctx.path, ctx.velocity, ctx.acceleration)
 
         def law(step: float) -> Trajectory:
-            return Trajectory(ctx.path, columns, np.sqrt(np.maximum((1 - step) * slow_x + step * fast_x, 0.0)))
+            mixed = Trajectory(ctx.path, columns, np.sqrt(np.maximum((1 - step) * slow_x + step * fast_x, 0.0)))
+            return mixed if ctx.jerk is None else jerk_limited(mixed, ctx.jerk, kinematic)
 
         def keeps(step: float) -> bool:
             excess = self._excess(e, law(step))
@@ -464,12 +473,12 @@ class TorqueMapUpdate(Update):
             candidate = TorqueMapConstraints(
                 ctx.path, ctx.velocity, ctx.acceleration, torque=ctx.torque, torque_map=fit,
                 reference=(s, ref[0]), margin_up=self.confidence * trial + up + trial_up,
-                margin_down=self.confidence * trial + down + trial_down, smooth=window)
+                margin_down=self.confidence * trial + down + trial_down, smooth=window, jerk=ctx.jerk)
             try:
                 # A smoothed law: one solve while placing the margins (any excess of the average
                 # slows it all); the rows' final plan draws the bounds in where it is over instead.
-                reference = time_optimal(candidate, ctx.path, smooth=window,
-                                         tightenings=1 if window > 0 else TIGHTENINGS)
+                reference = _solved(candidate, ctx.path, window, ctx.jerk,
+                                    tightenings=1 if window > 0 else TIGHTENINGS)
             except LearningError:
                 # Wider margins leave no motion: keep the last rows that did, unless they were
                 # solved before the plan's transients were in them (the first, with a loop).
@@ -481,7 +490,7 @@ class TorqueMapUpdate(Update):
             swing_up, swing_down = trial_up, trial_down
         assert constraints is not None
         if window > 0.0:
-            plan = constraints.plan = time_optimal(constraints, ctx.path, smooth=window)
+            plan = constraints.plan = _solved(constraints, ctx.path, window, ctx.jerk)
         return constraints, plan
 
     def _transient_margins(self, loop: ClosedLoop | None, trajectory: Trajectory, s: np.ndarray, measured,
@@ -642,7 +651,11 @@ def _at_points(s: np.ndarray, table: np.ndarray, at: np.ndarray) -> np.ndarray:
 
 
 def _both_sdd(trajectory: Trajectory, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """s̈ of ``trajectory`` at the path points ``s`` in the segment on each side of each point."""
+    """s̈ of ``trajectory`` at the path points ``s`` in the segment on each side of each point
+    (an averaged law's s̈ is continuous: the same on both)."""
+    if isinstance(trajectory, AveragedLaw):
+        sdd = trajectory.states_at(s)[1]
+        return sdd, sdd
     last = trajectory.s.size - 2
     right = np.clip(np.searchsorted(trajectory.s, s, side="right") - 1, 0, last)
     left = np.clip(np.searchsorted(trajectory.s, s, side="left") - 1, 0, last)
@@ -708,8 +721,20 @@ def _slowest_measured(samples: Samples, s: np.ndarray) -> np.ndarray:
     return out
 
 
+def _solved(constraints: TorqueMapConstraints, path, window: float, jerk, tightenings: int = TIGHTENINGS) -> Trajectory:
+    """The time law to run on ``constraints``: the continuous solve averaged over ``window`` [s]
+    or, with ``jerk`` limits [rad/s³], over the shortest window that keeps them (and the rows,
+    :func:`~topto.core.jerk.jerk_limited`), so that the margins are placed at the states the
+    plant will run."""
+    return time_optimal(constraints, path, smooth=0.0 if jerk is not None else window, tightenings=tightenings,
+                        jerk=jerk)
+
+
+def _plan_of(law: Trajectory) -> Trajectory:
+    """The plan an averaged law averages, or ``law`` itself."""
+    return law.plan if isinstance(law, AveragedLaw) and law.plan is not None else law
+
+
 def _states_at(trajectory: Trajectory, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(ṡ, s̈)`` of ``trajectory`` at the path points ``s`` (s̈ of the segment each lies in)."""
-    sd = np.sqrt(np.maximum(np.interp(s, trajectory.s, trajectory.sd ** 2), 0.0))
-    seg = np.clip(np.searchsorted(trajectory.s, s, side="right") - 1, 0, trajectory.s.size - 2)
-    return sd, trajectory.segment_sdd[seg]
+    """``(ṡ, s̈)`` of ``trajectory`` at the path points ``s`` (:meth:`~topto.core.trajectory.Trajectory.states_at`)."""
+    return trajectory.states_at(s)

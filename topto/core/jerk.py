@@ -1,0 +1,286 @@
+r"""Jerk-limited time laws: a time law's path position averaged over a window in time.
+
+A grid or reachability time law has a constant s̈ between its columns, so each step of s̈ is
+an infinite jerk ``q' Δs̈ δ(t)``: the servo answers it with a torque spike. Averaging the
+law's path position over a window ``W`` in time,
+
+.. math::
+    s_W(t) = \frac1W \int_{t-W}^{t} s(\tau)\,d\tau,\quad
+    \dot s_W = \frac{s(t) - s(t-W)}{W},\quad
+    \ddot s_W = \frac{\dot s(t) - \dot s(t-W)}{W},\quad
+    \dddot s_W = \frac{\ddot s(t) - \ddot s(t-W)}{W},
+
+gives a law whose s̈ is continuous and piecewise linear in time, with ``|s⃛| ≤ Δs̈ / W``;
+it starts and ends at rest with s̈ = 0 and lasts ``T + W``. :class:`AveragedLaw` evaluates it
+exactly at any time (no resampling), so a jerk found within its limit at a fine period holds
+at every coarser one: a finite difference of q̈ over a period is the mean of q⃛ over it.
+
+:func:`limit_jerk` finds the shortest window that brings every joint's jerk
+``q⃛ = q' s⃛ + 3 q'' ṡ s̈ + q''' ṡ³`` within its limit, measured as finite differences of q̈
+at :data:`CHECK_PERIOD`. Averaging mixes states, so the averaged law is checked against the
+constraint rows (where the plan itself was allowed further, as far as the plan went, at the
+same s); where it goes over, or where no window is enough (the ``q''`` and ``q'''`` terms do
+not shrink with W), the plan is slowed as a whole: slowing by k scales s̈ and ṡ² by 1/k², which
+every row allows, and the jerk by 1/k³.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cached_property
+
+import numpy as np
+
+from topto.core.constraints import ConstraintSet
+from topto.core.errors import LearningError
+from topto.core.trajectory import Trajectory, TrajectorySample
+
+__all__ = ["AveragedLaw", "limit_jerk", "jerk_limited", "jerk_of", "jerk_ratio", "row_ratios", "CHECK_PERIOD",
+           "JERK_MARGIN", "ROW_PERIOD"]
+
+#: Period of the planning check of jerk [s]: a tenth of a 1 kHz controller's, so that each
+#: period's mean of q⃛ is close to its largest value (the check at any coarser period is then
+#: within it too, a mean over a longer span).
+CHECK_PERIOD = 1e-4
+#: Part of each jerk limit the planned law keeps free [-] (the check's mean over 0.1 ms
+#: may miss a little of a peak).
+JERK_MARGIN = 0.01
+#: Period at which the averaged law is checked against the constraint rows [s].
+ROW_PERIOD = 2.5e-4
+#: Bisection steps on the window (a relative precision of about 1e-3).
+WINDOW_STEPS = 14
+#: Longest window tried, × the plan's T [-]: beyond it the plan is slowed instead.
+MAX_WINDOW = 0.5
+#: Most slowings of the plan before giving up.
+SLOWINGS = 12
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class AveragedLaw(Trajectory):
+    """``plan``'s path position averaged over ``window`` seconds in time (module docstring).
+
+    Its columns ``s`` are the plan's and ``sd`` the averaged law's ṡ where it passes them (for
+    the phase plane, the grid maps and anything that reads a law by its columns); :meth:`at`
+    evaluates the law itself. Build it with :meth:`of`.
+
+    Attributes:
+        plan: The time law averaged, from rest to rest.
+        window: Averaging window W [s], > 0.
+    """
+
+    plan: Trajectory | None = None
+    window: float = 0.0
+
+    @classmethod
+    def of(cls, plan: Trajectory, window: float) -> "AveragedLaw":
+        """The law ``plan`` averaged over ``window`` [s] (> 0)."""
+        window = float(window)
+        if not (window > 0.0 and np.isfinite(window)):
+            raise ValueError(f"averaging window must be > 0, got {window}")
+        times = _column_times(plan, window)
+        sd = _plan_state(plan, times)[2] - _plan_state(plan, times - window)[2]
+        sd = np.maximum(sd / window, 1e-12)
+        sd[0] = sd[-1] = 0.0
+        law = cls(plan.path, plan.s, sd, plan, window)
+        law.__dict__["_times"] = times          # the cached property's value, found already
+        return law
+
+    @cached_property
+    def _times(self) -> np.ndarray:
+        assert self.plan is not None
+        return _column_times(self.plan, self.window)
+
+    @property
+    def knot_times(self) -> np.ndarray:
+        """Time at which the averaged law passes each column, shape ``(N,)`` [s]."""
+        return self._times
+
+    @property
+    def segment_dt(self) -> np.ndarray:
+        """Time the averaged law takes between two columns, shape ``(N−1,)`` [s]."""
+        return np.diff(self._times)
+
+    @property
+    def duration(self) -> float:
+        """T of the plan + the window [s]."""
+        return float(self._times[-1])
+
+    def states_at(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """``(ṡ, s̈)`` of the averaged law itself where it passes the increasing points ``s``."""
+        assert self.plan is not None
+        sample = self.at(_column_times(self.plan, self.window, np.asarray(s, dtype=float)))
+        return sample.sd, sample.sdd
+
+    def at(self, t) -> TrajectorySample:
+        """The averaged law at the times ``t`` [s] (after its end: at rest at the end of the path)."""
+        assert self.plan is not None
+        t = np.asarray(t, dtype=float)
+        w = self.window
+        now, before = _plan_state(self.plan, t), _plan_state(self.plan, t - w)
+        s = np.clip((now[0] - before[0]) / w, 0.0, 1.0)
+        sd = np.maximum((now[1] - before[1]) / w, 0.0)
+        sdd = (now[2] - before[2]) / w
+        after = t >= self.duration
+        s, sd, sdd = np.where(after, 1.0, s), np.where(after, 0.0, sd), np.where(after, 0.0, sdd)
+        q, dq, ddq = self.path.derivatives(s)
+        seg = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, self.s.size - 2)
+        return TrajectorySample(t=t, s=s, sd=sd, sdd=sdd, q=q, qd=dq * sd[:, None],
+                                qdd=dq * sdd[:, None] + ddq * (sd ** 2)[:, None], segment=seg)
+
+
+def _plan_state(plan: Trajectory, t: np.ndarray):
+    """``(∫s, s, ṡ, s̈)`` of ``plan`` at the times ``t`` [s]: at rest at s = 0 before 0, at s = 1
+    after T (``∫s`` from time 0 on, in [s])."""
+    t = np.asarray(t, dtype=float)
+    knots, seg_dt = plan.knot_times, plan.segment_dt
+    u = plan.segment_sdd
+    s0, v0 = plan.s[:-1], plan.sd[:-1]
+    area = np.concatenate([[0.0], np.cumsum(s0 * seg_dt + 0.5 * v0 * seg_dt ** 2 + u * seg_dt ** 3 / 6.0)])
+    total = knots[-1]
+    k = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, plan.s.size - 2)
+    tau = np.clip(t - knots[k], 0.0, seg_dt[k])
+    s = plan.s[k] + v0[k] * tau + 0.5 * u[k] * tau ** 2
+    integral = area[k] + plan.s[k] * tau + 0.5 * v0[k] * tau ** 2 + u[k] * tau ** 3 / 6.0
+    sd = v0[k] + u[k] * tau
+    before, after = t <= 0.0, t >= total
+    integral = np.where(before, 0.0, np.where(after, area[-1] + (t - total), integral))
+    s = np.where(before, 0.0, np.where(after, 1.0, s))
+    sd = np.where(before | after, 0.0, sd)
+    sdd = np.where(before | after, 0.0, u[k])
+    return integral, s, sd, sdd
+
+
+def _column_times(plan: Trajectory, window: float, points: np.ndarray | None = None) -> np.ndarray:
+    """When the averaged law passes each of the plan's columns (or ``points``, increasing from 0
+    to 1) [s]: its s (which never decreases) interpolated at a fine period, then two Newton steps
+    on the law's own s."""
+    targets = plan.s if points is None else np.asarray(points, dtype=float)
+    total = plan.duration + window
+    t = np.linspace(0.0, total, int(np.clip(total / 5e-5, 2000, 200_000)) + 1)
+
+    def position(at):
+        return (_plan_state(plan, at)[0] - _plan_state(plan, at - window)[0]) / window
+
+    s = np.maximum.accumulate(position(t))
+    keep = np.r_[True, np.diff(s) > 0]
+    times = np.interp(targets, s[keep], t[keep])
+    for _ in range(2):
+        rate = (_plan_state(plan, times)[1] - _plan_state(plan, times - window)[1]) / window
+        step = np.where(rate > 1e-9, (targets - position(times)) / np.maximum(rate, 1e-9), 0.0)
+        times = np.clip(times + np.clip(step, -total / t.size, total / t.size), 0.0, total)
+    times = np.where(targets <= 0.0, 0.0, np.where(targets >= 1.0, total, times))
+    return np.maximum.accumulate(times)
+
+
+def jerk_of(sample: TrajectorySample) -> np.ndarray:
+    """Joint jerk as finite differences of the sampled q̈, shape ``(K, dof)`` [rad/s³].
+
+    Row k is ``(q̈_k − q̈_{k−1}) / (t_k − t_{k−1})``; the robot is at rest before the first
+    sample, one period earlier (a law that starts with q̈ ≠ 0 makes a jump there)."""
+    t, qdd = sample.t, sample.qdd
+    if t.size == 0:
+        return np.zeros_like(qdd)
+    period = float(t[1] - t[0]) if t.size > 1 else 1e-3
+    before = np.vstack([np.zeros((1, qdd.shape[1])), qdd[:-1]])
+    steps = np.r_[period, np.diff(t)]
+    return (qdd - before) / steps[:, None]
+
+
+def jerk_ratio(trajectory: Trajectory, jerk, period: float = CHECK_PERIOD) -> float:
+    """Largest ``|q⃛_i| / J_i`` of ``trajectory`` sampled at ``period`` [s] (finite differences)."""
+    jerk = np.asarray(jerk, dtype=float)
+    sample = trajectory.sample(period)
+    return float(np.max(np.abs(jerk_of(sample)) / jerk, initial=0.0))
+
+
+def row_ratios(constraints: ConstraintSet, sample: TrajectorySample, plan: Trajectory | None = None) -> np.ndarray:
+    """Largest row ratio (value / bound on its side; ≤ 1: inside) at each of ``sample``'s states,
+    shape ``(K,)``; with ``plan``, each row's bounds widened to the value ``plan`` itself takes at
+    the same s (the plan was allowed that far there)."""
+    rows = constraints.rows(sample.s)
+    value = rows.a * sample.sdd[:, None] + rows.b * (sample.sd ** 2)[:, None]
+    upper, lower = rows.upper, rows.lower
+    if plan is not None:
+        seg = np.clip(np.searchsorted(plan.s, sample.s, side="right") - 1, 0, plan.s.size - 2)
+        x0, x1 = plan.sd[seg] ** 2, plan.sd[seg + 1] ** 2
+        lam = (sample.s - plan.s[seg]) / np.diff(plan.s)[seg]
+        own = rows.a * plan.segment_sdd[seg][:, None] + rows.b * (x0 + lam * (x1 - x0))[:, None]
+        upper, lower = np.maximum(upper, own), np.minimum(lower, own)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up = np.where(value > 0, value / upper, 0.0)
+        lo = np.where(value < 0, value / lower, 0.0)
+    ratio = np.nan_to_num(np.maximum(up, lo), nan=np.inf, posinf=np.inf)
+    return ratio.max(axis=1) if ratio.shape[1] else np.zeros(sample.t.size)
+
+
+def _row_excess(constraints: ConstraintSet, law: Trajectory, plan: Trajectory) -> float:
+    """Largest row ratio of ``law`` sampled at :data:`ROW_PERIOD`, the bounds widened to ``plan``'s own values."""
+    return float(row_ratios(constraints, law.sample(ROW_PERIOD), plan).max(initial=0.0))
+
+
+def _slowed(plan: Trajectory, factor: float) -> Trajectory:
+    """``plan`` taking ``factor`` times as long (ṡ / factor)."""
+    return Trajectory(plan.path, plan.s, plan.sd / factor)
+
+
+def limit_jerk(plan: Trajectory, jerk, constraints: ConstraintSet | None = None) -> tuple[float, float]:
+    """The window and slowing that keep ``plan`` averaged (:class:`AveragedLaw`) within ``jerk``.
+
+    Args:
+        plan: A time law from rest to rest.
+        jerk: Per-joint jerk limits [rad/s³], shape ``(dof,)``.
+        constraints: Rows the averaged law must keep (None: only the jerk is checked).
+
+    Returns:
+        ``(window, factor)``: the law to run is ``AveragedLaw.of(plan slowed by factor, window)``
+        (factor ≥ 1, the plan's ṡ divided by it; window [s]).
+
+    Raises:
+        LearningError: no window and slowing within :data:`SLOWINGS` steps is enough (a path whose
+            q'' jumps needs ṡ → 0 there).
+    """
+    jerk = np.asarray(jerk, dtype=float) * (1.0 - JERK_MARGIN)
+    factor = 1.0
+    for _ in range(SLOWINGS):
+        slow = _slowed(plan, factor)
+        window, worst = _shortest_window(slow, jerk)
+        if worst > 1.0:
+            factor *= min(max(worst ** (1.0 / 3.0), 1.01), 4.0)     # jerk of the q'', q''' terms ∝ 1/k³
+            continue
+        excess = 0.0 if constraints is None else _row_excess(constraints, AveragedLaw.of(slow, window), plan)
+        if excess <= 1.0:
+            return window, factor
+        factor *= np.sqrt(excess) * (1.0 + 1e-6)                    # row values ∝ 1/k²
+    raise LearningError(f"no averaging window keeps the trajectory within its jerk limits, even "
+                        f"{factor:.3g} times slower (is the path's curvature continuous?)")
+
+
+def jerk_limited(plan: Trajectory, jerk, constraints: ConstraintSet | None = None) -> AveragedLaw:
+    """``plan`` averaged and slowed as :func:`limit_jerk` finds (the law to run)."""
+    window, factor = limit_jerk(plan, jerk, constraints)
+    return AveragedLaw.of(_slowed(plan, factor), window)
+
+
+def _shortest_window(plan: Trajectory, jerk: np.ndarray) -> tuple[float, float]:
+    """The shortest window (bisection) that brings the averaged ``plan``'s jerk within ``jerk``,
+    and its jerk ratio; the longest tried and its ratio when none does."""
+    longest = MAX_WINDOW * plan.duration
+    hi = min(1e-3, longest)
+    ratio = jerk_ratio(AveragedLaw.of(plan, hi), jerk)
+    while ratio > 1.0 and hi < longest:
+        hi = min(2.0 * hi, longest)
+        ratio = jerk_ratio(AveragedLaw.of(plan, hi), jerk)
+    if ratio > 1.0:
+        return hi, ratio
+    lo = 0.0 if hi <= 1e-3 else 0.5 * hi
+    best = ratio
+    for _ in range(WINDOW_STEPS):
+        mid = 0.5 * (lo + hi)
+        if mid <= 0.0:
+            break
+        r = jerk_ratio(AveragedLaw.of(plan, mid), jerk)
+        if r <= 1.0:
+            hi, best = mid, r
+        else:
+            lo = mid
+    return hi, best
