@@ -35,8 +35,8 @@ from topto.core.constraints import ConstraintSet
 from topto.core.errors import LearningError
 from topto.core.trajectory import Trajectory, TrajectorySample
 
-__all__ = ["AveragedLaw", "limit_jerk", "jerk_limited", "jerk_of", "jerk_ratio", "row_ratios", "CHECK_PERIOD",
-           "JERK_MARGIN", "ROW_PERIOD"]
+__all__ = ["AveragedLaw", "limit_jerk", "jerk_limited", "jerk_of", "jerk_ratio", "jerk_ratios", "jerk_excess",
+           "row_ratios", "by_point", "shortest_window", "end_window", "clip_peaks", "CHECK_PERIOD", "JERK_MARGIN", "ROW_PERIOD"]
 
 #: Period of the planning check of jerk [s]: a tenth of a 1 kHz controller's, so that each
 #: period's mean of q⃛ is close to its largest value (the check at any coarser period is then
@@ -186,6 +186,118 @@ def jerk_of(sample: TrajectorySample) -> np.ndarray:
     return (qdd - before) / steps[:, None]
 
 
+def jerk_ratios(trajectory: Trajectory, jerk, period: float = CHECK_PERIOD) -> tuple[np.ndarray, np.ndarray]:
+    """``(s, r)`` at every sample of ``trajectory`` at ``period`` [s]: where it is and its largest
+    ``|q⃛_i| / J_i`` there (finite differences of q̈), each ``(K,)``."""
+    sample = trajectory.sample(period)
+    ratio = np.abs(jerk_of(sample)) / np.asarray(jerk, dtype=float)
+    return sample.s, ratio.max(axis=1) if ratio.size else np.zeros(sample.t.size)
+
+
+def by_point(law: AveragedLaw, at: np.ndarray, values: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The largest of ``values`` (taken where ``law`` is at ``at``) over each segment of the
+    uniform points ``s``, widened by the path length the window spans (half of it each side: the
+    average at a point mixes the plan's states that far away), shape ``(P − 1,)``."""
+    index = np.clip((at * (s.size - 1)).astype(np.int64), 0, s.size - 2)
+    worst = np.zeros(s.size - 1)
+    np.maximum.at(worst, index, values)
+    assert law.plan is not None
+    reach = int(np.ceil(0.5 * law.window * float(law.plan.sd.max(initial=0.0)) * (s.size - 1))) + 1
+    widened = worst.copy()
+    for k in range(1, min(reach, s.size - 1) + 1):
+        widened[k:] = np.maximum(widened[k:], worst[:-k])
+        widened[:-k] = np.maximum(widened[:-k], worst[k:])
+    return widened
+
+
+def jerk_excess(law: AveragedLaw, jerk, s: np.ndarray) -> np.ndarray:
+    """Largest jerk ratio of ``law`` (its limits less :data:`JERK_MARGIN`) over each segment of the
+    uniform points ``s``, widened as :func:`by_point` does."""
+    at, ratio = jerk_ratios(law, np.asarray(jerk, dtype=float) * (1.0 - JERK_MARGIN))
+    return by_point(law, at, ratio, s)
+
+
+def shortest_window(plan: Trajectory, jerk) -> float:
+    """The shortest window [s] over which ``plan`` averaged keeps ``jerk`` (less :data:`JERK_MARGIN`),
+    or the longest tried (:data:`MAX_WINDOW` × T) when none does."""
+    return _shortest_window(plan, np.asarray(jerk, dtype=float) * (1.0 - JERK_MARGIN))[0]
+
+
+def clip_peaks(plan: Trajectory, window: float, jerk) -> Trajectory:
+    """``plan`` with each peak of its ṡ whose reversal of s̈ (from speeding up to slowing down)
+    needs a longer window than ``window`` [s] cut flat: ṡ held (s̈ = 0) for ``window`` between the
+    two, so that each half of the reversal needs half as much. A time-optimal law reverses s̈ at
+    every peak below the velocity limits (pick-and-place: +14.7 → −16.5 1/s², 19 ms of
+    averaging, twice the start's); held for 10 ms its peak is about 0.3 ms slower.
+
+    The held ṡ is below the plan's, and s̈ = 0 there: within the velocity rows, and the
+    averaged law is checked against every row afterwards."""
+    jerk = np.asarray(jerk, dtype=float) * (1.0 - JERK_MARGIN)
+    s, x = plan.s, plan.sd ** 2
+    u = plan.segment_sdd
+    peaks = np.flatnonzero((u[:-1] > 0.0) & (u[1:] < 0.0)) + 1          # columns where s̈ reverses
+    if peaks.size == 0:
+        return plan
+    need = np.max(np.abs(plan.path.dq(s[peaks])) * (u[peaks - 1] - u[peaks])[:, None] / jerk, axis=1)
+    for at in plan.s[peaks[need > window]]:
+        k = int(np.searchsorted(s, at))                 # the peak's column (columns were added before it)
+        left, right = _peak_run(x, k)
+
+        def plateau(cap):
+            """(s1, s2): where x falls to ``cap`` on each side of the peak (x is linear per segment)."""
+            i = left + int(np.searchsorted(x[left:k + 1], cap))                 # x rises to the peak
+            j = k + int(np.searchsorted(-x[k:right + 1], -cap))                 # and falls after it
+            i, j = int(np.clip(i, left + 1, k)), int(np.clip(j, k, right - 1 if right > k else k))
+            s1 = s[i - 1] + (cap - x[i - 1]) / (2.0 * u[i - 1]) if u[i - 1] > 0 else s[i - 1]
+            s2 = s[j] + (cap - x[j]) / (2.0 * u[j]) if u[j] < 0 else s[j]
+            return float(np.clip(s1, s[left], s[k])), float(np.clip(s2, s[k], s[right]))
+
+        lo, hi = max(x[left], x[right]), x[k]
+        if hi <= lo:
+            continue
+        for _ in range(40):
+            cap = 0.5 * (lo + hi)
+            s1, s2 = plateau(cap)
+            lo, hi = (lo, cap) if (s2 - s1) / np.sqrt(cap) < 1.05 * window else (cap, hi)
+        cap = lo
+        s1, s2 = plateau(cap)
+        if (s2 - s1) / np.sqrt(cap) < window:
+            continue                      # the run around the peak is too short to hold ṡ that long
+        columns = np.union1d(s, [s1, s2])
+        xs = np.interp(columns, s, x)
+        held = (columns >= s1) & (columns <= s2)
+        xs[held] = np.minimum(xs[held], cap)
+        s, x = columns, xs
+        u = np.diff(x) / (2.0 * np.diff(s))
+    if s is plan.s:
+        return plan
+    sd = np.sqrt(np.maximum(x, 0.0))
+    sd[0] = sd[-1] = 0.0
+    sd[1:-1] = np.maximum(sd[1:-1], 1e-9)
+    return Trajectory(plan.path, s, sd)
+
+
+def _peak_run(x: np.ndarray, k: int) -> tuple[int, int]:
+    """The columns ``(left, right)`` between which ``x`` rises to its peak at ``k`` and falls after it."""
+    left = k
+    while left > 0 and x[left - 1] < x[left]:
+        left -= 1
+    right = k
+    while right < x.size - 1 and x[right + 1] < x[right]:
+        right += 1
+    return left, right
+
+
+def end_window(plan: Trajectory, jerk) -> float:
+    """The window [s] the jumps of ``plan``'s s̈ at its start and end (from and to rest) need:
+    ``max_i |q'_i| |s̈| / J_i`` there (less :data:`JERK_MARGIN`), the least any average from rest
+    has (with the path's other jerk terms, zero at rest)."""
+    jerk = np.asarray(jerk, dtype=float) * (1.0 - JERK_MARGIN)
+    dq = plan.path.dq(np.array([0.0, 1.0]))
+    u = plan.segment_sdd[[0, -1]]
+    return float(np.max(np.abs(dq) * np.abs(u)[:, None] / jerk))
+
+
 def jerk_ratio(trajectory: Trajectory, jerk, period: float = CHECK_PERIOD) -> float:
     """Largest ``|q⃛_i| / J_i`` of ``trajectory`` sampled at ``period`` [s] (finite differences)."""
     jerk = np.asarray(jerk, dtype=float)
@@ -223,42 +335,91 @@ def _slowed(plan: Trajectory, factor: float) -> Trajectory:
     return Trajectory(plan.path, plan.s, plan.sd / factor)
 
 
-def limit_jerk(plan: Trajectory, jerk, constraints: ConstraintSet | None = None) -> tuple[float, float]:
-    """The window and slowing that keep ``plan`` averaged (:class:`AveragedLaw`) within ``jerk``.
+def limit_jerk(plan: Trajectory, jerk, constraints: ConstraintSet | None = None) -> AveragedLaw:
+    """``plan`` averaged over the shortest window (and slowed as little as needed) that keeps it
+    within ``jerk`` and ``constraints``' rows: the law to run.
+
+    Two candidates, the faster kept: the plan averaged over the window it needs as it is, and
+    the plan with its peaks held (:func:`clipped`) averaged over the window its start and end need.
 
     Args:
         plan: A time law from rest to rest.
         jerk: Per-joint jerk limits [rad/s³], shape ``(dof,)``.
-        constraints: Rows the averaged law must keep (None: only the jerk is checked).
-
-    Returns:
-        ``(window, factor)``: the law to run is ``AveragedLaw.of(plan slowed by factor, window)``
-        (factor ≥ 1, the plan's ṡ divided by it; window [s]).
+        constraints: Rows the averaged law must keep (None: only the jerk is checked), where the
+            plan itself was within them (:func:`row_ratios` with the plan).
 
     Raises:
         LearningError: no window and slowing within :data:`SLOWINGS` steps is enough (a path whose
             q'' jumps needs ṡ → 0 there).
     """
-    jerk = np.asarray(jerk, dtype=float) * (1.0 - JERK_MARGIN)
+    jerk = np.asarray(jerk, dtype=float)
+    best = _whole(plan, jerk, constraints)
+    held = clipped(plan, jerk)
+    if held is not None:
+        law = _rows_kept(AveragedLaw.of(*held), constraints, plan)
+        if law.duration < best.duration:
+            best = law
+    return best
+
+
+#: The same function under the name the callers read best.
+jerk_limited = limit_jerk
+
+
+def _whole(plan: Trajectory, jerk: np.ndarray, constraints: ConstraintSet | None) -> AveragedLaw:
+    """``plan`` averaged over the shortest window that keeps ``jerk`` (slowed where none does),
+    then slowed as a whole while its rows are over."""
+    limit = jerk * (1.0 - JERK_MARGIN)
     factor = 1.0
     for _ in range(SLOWINGS):
         slow = _slowed(plan, factor)
-        window, worst = _shortest_window(slow, jerk)
-        if worst > 1.0:
-            factor *= min(max(worst ** (1.0 / 3.0), 1.01), 4.0)     # jerk of the q'', q''' terms ∝ 1/k³
-            continue
-        excess = 0.0 if constraints is None else _row_excess(constraints, AveragedLaw.of(slow, window), plan)
-        if excess <= 1.0:
-            return window, factor
-        factor *= np.sqrt(excess) * (1.0 + 1e-6)                    # row values ∝ 1/k²
+        window, worst = _shortest_window(slow, limit)
+        if worst <= 1.0:
+            return _rows_kept(AveragedLaw.of(slow, window), constraints, plan)
+        factor *= min(max(worst ** (1.0 / 3.0), 1.01), 4.0)         # the q″ and q‴ terms of jerk ∝ 1/k³
     raise LearningError(f"no averaging window keeps the trajectory within its jerk limits, even "
                         f"{factor:.3g} times slower (is the path's curvature continuous?)")
 
 
-def jerk_limited(plan: Trajectory, jerk, constraints: ConstraintSet | None = None) -> AveragedLaw:
-    """``plan`` averaged and slowed as :func:`limit_jerk` finds (the law to run)."""
-    window, factor = limit_jerk(plan, jerk, constraints)
-    return AveragedLaw.of(_slowed(plan, factor), window)
+def _rows_kept(law: AveragedLaw, constraints: ConstraintSet | None, plan: Trajectory) -> AveragedLaw:
+    """``law`` slowed as a whole (the same law in a slower time: ṡ / k, window × k) while it goes
+    over ``constraints``' rows where ``plan`` did not (row values × 1/k², jerk × 1/k³)."""
+    if constraints is None:
+        return law
+    for _ in range(SLOWINGS):
+        excess = _row_excess(constraints, law, plan)
+        if not np.isfinite(excess):
+            raise LearningError("the averaged trajectory leaves a row that allows rest only")
+        if excess <= 1.0:
+            return law
+        assert law.plan is not None
+        k = np.sqrt(excess) * (1.0 + 1e-6)
+        law = AveragedLaw.of(_slowed(law.plan, k), law.window * k)
+    raise LearningError("the averaged trajectory stays over its constraint rows however slow")
+
+
+def clipped(plan: Trajectory, jerk) -> tuple[Trajectory, float] | None:
+    """``(plan with its peaks held, window)``: the least window from :func:`end_window` on for which
+    the held plan's jerk is within ``jerk`` (less :data:`JERK_MARGIN`), each try's peaks held for
+    its own window (an average longer than a hold overlaps its two ramps); None when no peak
+    needs holding, or no window below the one the plan needs as it is does."""
+    jerk = np.asarray(jerk, dtype=float)
+    window = end_window(plan, jerk)
+    if not window > 0.0:
+        return None
+    held = clip_peaks(plan, window, jerk)
+    if held is plan:
+        return None
+    full = shortest_window(plan, jerk)
+    for _ in range(8):
+        ratio = jerk_ratio(AveragedLaw.of(held, window), jerk * (1.0 - JERK_MARGIN))
+        if ratio <= 1.0:
+            return held, window
+        window *= max(ratio, 1.01)
+        if window >= full:
+            return None
+        held = clip_peaks(plan, window, jerk)
+    return None
 
 
 def _shortest_window(plan: Trajectory, jerk: np.ndarray) -> tuple[float, float]:

@@ -36,7 +36,8 @@ import numpy as np
 
 from topto.core.constraints import MAX_FRACTIONS, ConstraintSet, KinematicConstraints
 from topto.core.errors import LearningError
-from topto.core.jerk import ROW_PERIOD, AveragedLaw, jerk_limited, row_ratios
+from topto.core.jerk import (ROW_PERIOD, AveragedLaw, by_point, clip_peaks, clipped, end_window, jerk_excess, jerk_limited, row_ratios,
+                             shortest_window)
 from topto.core.jit import njit
 from topto.core.path import Path
 from topto.core.trajectory import Trajectory
@@ -253,6 +254,8 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
     s = np.linspace(0.0, 1.0, int(points))
     rows = constraints.rows(s)
     x_cap = np.minimum(constraints.mvc(s) ** 2, X_CAP)
+    if jerk is not None:
+        return _averaged_optimal(constraints, path, s, rows, x_cap, np.asarray(jerk, dtype=float), tightenings)
     shrink = np.ones(s.size)
     for _ in range(max(int(tightenings), 1)):
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -262,10 +265,7 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
             k = int(np.argmax(x[1:-1] <= 0.0)) + 1
             raise LearningError(f"the constraints leave no motion at s = {s[k]:.4g}")
         trajectory = Trajectory(path, s, np.sqrt(x))
-        if jerk is not None:
-            trajectory = jerk_limited(trajectory, jerk)
-            between = averaged_excess(constraints, trajectory, s)
-        elif smooth > 0.0:
+        if smooth > 0.0:
             trajectory = smoothed(trajectory, smooth)
             between = _excess_by_point(constraints, trajectory, s)
         else:
@@ -274,8 +274,6 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
             break
         over = np.where(between > 1.0, between * (1.0 + 1e-6), 1.0)
         shrink *= np.maximum(np.r_[over, 1.0], np.r_[1.0, over])
-    if isinstance(trajectory, AveragedLaw):
-        return _scaled_averaged(trajectory, between.max(initial=0.0))
     dense = between if smooth <= 0.0 else kinematic_excess(constraints, trajectory, s.size)
     excess = max(row_excess(constraints, trajectory), dense.max(initial=0.0))
     if not np.isfinite(excess):
@@ -285,6 +283,71 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
         scale = (1.0 - 1e-9) / excess
         trajectory = Trajectory(path, trajectory.s, trajectory.sd * np.sqrt(scale))
     return trajectory
+
+
+def _solve_shrunk(rows, s, x_cap, path, shrink, moving_shrink) -> Trajectory:
+    """The reachability law on ``rows`` with every row's bounds divided by ``shrink`` and, further,
+    those of the rows that bound s̈ (``a ≠ 0``) by ``moving_shrink`` (both ``(N,)``)."""
+    factor = shrink[:, None] * np.where(rows.a != 0.0, moving_shrink[:, None], 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lower, upper = rows.lower / factor, rows.upper / factor
+    _, x = _reach(rows.a, rows.b, lower, upper, s, x_cap)
+    if np.any(x[1:-1] <= 0.0):
+        k = int(np.argmax(x[1:-1] <= 0.0)) + 1
+        raise LearningError(f"the constraints leave no motion at s = {s[k]:.4g}")
+    return Trajectory(path, s, np.sqrt(x))
+
+
+def _averaged_optimal(constraints: ConstraintSet, path: Path, s: np.ndarray, rows, x_cap, jerk: np.ndarray,
+                      tightenings: int) -> AveragedLaw:
+    """:func:`time_optimal` within ``jerk`` limits: the fastest of the solve averaged over the
+    window it needs as it is; over the window its start and end need (the least an average from
+    rest can have), its s̈ bounds drawn in where its jumps are then too large for it; and with its
+    peaks held (:func:`~topto.core.jerk.clipped`) over the window that needs. In each, the bounds
+    are drawn in where the average goes over a row (:func:`_drawn_in`)."""
+    plan = _solve_shrunk(rows, s, x_cap, path, np.ones(s.size), np.ones(s.size))
+    full = shortest_window(plan, jerk)
+    held = clipped(plan, jerk)
+    best = None
+    tries = [(full, False), (end_window(plan, jerk), False)] + ([] if held is None else [(held[1], True)])
+    for window, clip in tries:
+        try:
+            law = _drawn_in(constraints, rows, s, x_cap, path, jerk, window, tightenings, clip)
+        except LearningError:
+            if best is None and window == full:
+                raise
+            continue
+        if best is None or law.duration < best.duration:
+            best = law
+    assert best is not None
+    return best
+
+
+def _drawn_in(constraints, rows, s, x_cap, path, jerk, window: float, tightenings: int,
+              clip: bool = False) -> AveragedLaw:
+    """The solve (its peaks held, :func:`~topto.core.jerk.clip_peaks`, with ``clip``) averaged over
+    ``window``, its bounds drawn in where the average goes over a row and its s̈ bounds where it
+    goes over a jerk limit, :data:`TIGHTENINGS` solves at most; what is left over after them takes
+    the window that plan needs, then slows the law as a whole."""
+    shrink, moving = np.ones(s.size), np.ones(s.size)
+    plan = law = None
+    rows_over = jerk_over = np.zeros(s.size - 1)
+    for _ in range(max(int(tightenings), 1)):
+        plan = _solve_shrunk(rows, s, x_cap, path, shrink, moving)
+        if clip:
+            plan = clip_peaks(plan, window, jerk)
+        law = AveragedLaw.of(plan, window)
+        rows_over, jerk_over = averaged_excess(constraints, law, s), jerk_excess(law, jerk, s)
+        if max(rows_over.max(initial=0.0), jerk_over.max(initial=0.0)) <= 1.0:
+            return law
+        for over, factor in ((rows_over, shrink), (jerk_over, moving)):
+            over = np.where(over > 1.0, over * (1.0 + 1e-6), 1.0)
+            factor *= np.maximum(np.r_[over, 1.0], np.r_[1.0, over])
+    assert plan is not None and law is not None
+    if jerk_over.max(initial=0.0) > 1.0:
+        law = jerk_limited(plan, jerk)
+        rows_over = averaged_excess(constraints, law, s)
+    return _scaled_averaged(law, rows_over.max(initial=0.0))
 
 
 def _scaled_averaged(law: AveragedLaw, excess: float) -> AveragedLaw:
@@ -301,19 +364,9 @@ def _scaled_averaged(law: AveragedLaw, excess: float) -> AveragedLaw:
 
 def averaged_excess(constraints: ConstraintSet, law: AveragedLaw, s: np.ndarray) -> np.ndarray:
     """Largest row ratio of the averaged ``law``, sampled at :data:`~topto.core.jerk.ROW_PERIOD`,
-    over each segment of the uniform points ``s``, widened by the path length the window spans
-    (half of it each side: the average at a point mixes the plan's states that far away)."""
+    over each segment of the uniform points ``s``, widened by the window's span (:func:`~topto.core.jerk.by_point`)."""
     sample = law.sample(ROW_PERIOD)
-    own = row_ratios(constraints, sample)
-    index = np.clip((sample.s * (s.size - 1)).astype(np.int64), 0, s.size - 2)
-    worst = np.zeros(s.size - 1)
-    np.maximum.at(worst, index, own)
-    reach = int(np.ceil(0.5 * law.window * float(sample.sd.max(initial=0.0)) * (s.size - 1))) + 1
-    widened = worst.copy()
-    for k in range(1, min(reach, s.size - 1) + 1):
-        widened[k:] = np.maximum(widened[k:], worst[:-k])
-        widened[:-k] = np.maximum(widened[:-k], worst[k:])
-    return widened
+    return by_point(law, sample.s, row_ratios(constraints, sample), s)
 
 
 def _excess_by_point(constraints: ConstraintSet, trajectory: Trajectory, s: np.ndarray) -> np.ndarray:

@@ -92,7 +92,8 @@ class LearnResult:
         plan = self.trajectory(problem, path)
         law = jerk_limited(plan, jerk, constraints)
         assert law.plan is not None
-        return dataclasses.replace(self, refined_s=plan.s, refined_sd=law.plan.sd, window=law.window, T=law.duration,
+        return dataclasses.replace(self, refined_s=law.plan.s, refined_sd=law.plan.sd, window=law.window,
+                                   T=law.duration,
                                    learn_s=self.learn_s + time.perf_counter() - t0)
 
 
