@@ -36,7 +36,8 @@ from topto.core.errors import LearningError
 from topto.core.trajectory import Trajectory, TrajectorySample
 
 __all__ = ["AveragedLaw", "limit_jerk", "jerk_limited", "jerk_of", "jerk_ratio", "jerk_ratios", "jerk_excess",
-           "row_ratios", "by_point", "shortest_window", "end_window", "clip_peaks", "CHECK_PERIOD", "JERK_MARGIN", "ROW_PERIOD"]
+           "row_ratios", "by_point", "shortest_window", "end_window", "clip_peaks", "clipped", "CHECK_PERIOD",
+           "JERK_MARGIN", "ROW_PERIOD"]
 
 #: Period of the planning check of jerk [s]: a tenth of a 1 kHz controller's, so that each
 #: period's mean of q⃛ is close to its largest value (the check at any coarser period is then
@@ -243,24 +244,15 @@ def clip_peaks(plan: Trajectory, window: float, jerk) -> Trajectory:
         k = int(np.searchsorted(s, at))                 # the peak's column (columns were added before it)
         left, right = _peak_run(x, k)
 
-        def plateau(cap):
-            """(s1, s2): where x falls to ``cap`` on each side of the peak (x is linear per segment)."""
-            i = left + int(np.searchsorted(x[left:k + 1], cap))                 # x rises to the peak
-            j = k + int(np.searchsorted(-x[k:right + 1], -cap))                 # and falls after it
-            i, j = int(np.clip(i, left + 1, k)), int(np.clip(j, k, right - 1 if right > k else k))
-            s1 = s[i - 1] + (cap - x[i - 1]) / (2.0 * u[i - 1]) if u[i - 1] > 0 else s[i - 1]
-            s2 = s[j] + (cap - x[j]) / (2.0 * u[j]) if u[j] < 0 else s[j]
-            return float(np.clip(s1, s[left], s[k])), float(np.clip(s2, s[k], s[right]))
-
         lo, hi = max(x[left], x[right]), x[k]
         if hi <= lo:
             continue
         for _ in range(40):
             cap = 0.5 * (lo + hi)
-            s1, s2 = plateau(cap)
+            s1, s2 = _plateau(s, x, u, left, k, right, cap)
             lo, hi = (lo, cap) if (s2 - s1) / np.sqrt(cap) < 1.05 * window else (cap, hi)
         cap = lo
-        s1, s2 = plateau(cap)
+        s1, s2 = _plateau(s, x, u, left, k, right, cap)
         if (s2 - s1) / np.sqrt(cap) < window:
             continue                      # the run around the peak is too short to hold ṡ that long
         columns = np.union1d(s, [s1, s2])
@@ -275,6 +267,16 @@ def clip_peaks(plan: Trajectory, window: float, jerk) -> Trajectory:
     sd[0] = sd[-1] = 0.0
     sd[1:-1] = np.maximum(sd[1:-1], 1e-9)
     return Trajectory(plan.path, s, sd)
+
+
+def _plateau(s, x, u, left: int, k: int, right: int, cap: float) -> tuple[float, float]:
+    """``(s1, s2)``: where ``x`` (linear per segment, slope ``2u``) falls to ``cap`` on each side of
+    its peak at column ``k``, within the run ``left … right`` that rises to it and falls after it."""
+    i = int(np.clip(left + int(np.searchsorted(x[left:k + 1], cap)), left + 1, k))
+    j = int(np.clip(k + int(np.searchsorted(-x[k:right + 1], -cap)), k, max(right - 1, k)))
+    s1 = s[i - 1] + (cap - x[i - 1]) / (2.0 * u[i - 1]) if u[i - 1] > 0 else s[i - 1]
+    s2 = s[j] + (cap - x[j]) / (2.0 * u[j]) if u[j] < 0 else s[j]
+    return float(np.clip(s1, s[left], s[k])), float(np.clip(s2, s[k], s[right]))
 
 
 def _peak_run(x: np.ndarray, k: int) -> tuple[int, int]:

@@ -36,8 +36,18 @@ import numpy as np
 
 from topto.core.constraints import MAX_FRACTIONS, ConstraintSet, KinematicConstraints
 from topto.core.errors import LearningError
-from topto.core.jerk import (ROW_PERIOD, AveragedLaw, by_point, clip_peaks, clipped, end_window, jerk_excess, jerk_limited, row_ratios,
-                             shortest_window)
+from topto.core.jerk import (
+    ROW_PERIOD,
+    AveragedLaw,
+    by_point,
+    clip_peaks,
+    clipped,
+    end_window,
+    jerk_excess,
+    jerk_limited,
+    row_ratios,
+    shortest_window,
+)
 from topto.core.jit import njit
 from topto.core.path import Path
 from topto.core.trajectory import Trajectory
