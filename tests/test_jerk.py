@@ -7,9 +7,9 @@ import os
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 from typer.testing import CliRunner
 
-from conftest import one_line_error
 from topto.app.cli import app
 from topto.core.constraints import KinematicConstraints
 from topto.core.jerk import AveragedLaw, clip_peaks, end_window, jerk_limited, jerk_of, jerk_ratio
