@@ -186,7 +186,7 @@ class PlanConfig:
     #: on the plant after the loop, for comparison.
     baselines: list = option([], kind="names", flag="--baseline", shown="none",
                              help="Model-based planners to compare, run on the plant after the loop: ni, toppra, "
-                                  "copp, dp-torque, oracle, oracle-verified, oracle-grid (comma-separated).")
+                                  "copp, copp-jerk, dp-torque, oracle, oracle-verified, oracle-grid (comma-separated).")
     #: Runs of the final trajectory after its first clean one that must be clean too.
     verify: int = option(0, kind="integer", lo=0, hi=1000,
                          help="Run a clean trajectory K more times; the loop ends only when all are clean.")

@@ -29,7 +29,7 @@ from topto.robots.robot import inverse_dynamics, path_torque_terms
 __all__ = ["TorqueConstraints", "BaselineResult", "run_baseline", "BASELINES", "ORACLES"]
 
 #: The model-based planners.
-BASELINES = ("ni", "toppra", "copp", "dp-torque", "oracle", "oracle-verified", "oracle-grid")
+BASELINES = ("ni", "toppra", "copp", "copp-jerk", "dp-torque", "oracle", "oracle-verified", "oracle-grid")
 #: The baselines planned on the plant's own dynamics (``SimulatedPlant.true_dynamics()``).
 ORACLES = ("oracle", "oracle-verified", "oracle-grid")
 #: Points of the numerical integration along s.
@@ -184,6 +184,10 @@ def run_baseline(name: str, path, limits: dict, model, grid: tuple[int, int], *,
         return _toppra(path, limits, model, grid[0], coulomb)
     if name == "copp":
         return _copp(path, limits, model, grid[0], coulomb)
+    if name == "copp-jerk":
+        if limits.get("jerk") is None:
+            raise ConfigError("the copp-jerk baseline plans within jerk limits: give --jerk-limit")
+        return _copp(path, limits, model, grid[0], coulomb, jerk=np.asarray(limits["jerk"], dtype=float))
     raise ConfigError(f"unknown baseline '{name}' (known: {', '.join(BASELINES)})")
 
 
@@ -368,9 +372,11 @@ def _toppra(path, limits, model, n: int, coulomb) -> BaselineResult:
     return _replanned("toppra", solve, path, limits, model, n, coulomb)
 
 
-def _copp(path, limits, model, n: int, coulomb) -> BaselineResult:
+def _copp(path, limits, model, n: int, coulomb, jerk=None) -> BaselineResult:
     """COPP's second-order reachability solver (``copp_py.solver.topp2_ra``) on the same columns
-    as the grid, torques from the model's RNEA (see :func:`_replanned`)."""
+    as the grid, torques from the model's RNEA (see :func:`_replanned`); with ``jerk`` limits
+    [rad/s³] (``copp-jerk``), its third-order solver ``topp3_socp`` linearised at that solve's ṡ²,
+    q‴ from finite differences of the path's q″ (the path gives two derivatives)."""
     try:
         import copp_py as copp
     except ImportError:
@@ -387,7 +393,7 @@ def _copp(path, limits, model, n: int, coulomb) -> BaselineResult:
         q, dq, ddq = path.derivatives(columns)[:3]
         arm = copp.Robot(path.dof, inverse_dynamics=inverse)
         arm.append_s(columns)
-        arm.set_q(q, dq, ddq, 0)
+        arm.set_q(q, dq, ddq, 0, dddq=_third_derivative(path, columns))
         arm.add_velocity_limits(vel, -vel, start_idx_s=0, length=columns.size)
         arm.add_acceleration_limits(acc, -acc, start_idx_s=0, length=columns.size)
         arm.add_torque_limits(tau, -tau, start_idx_s=0, length=columns.size)
@@ -395,11 +401,24 @@ def _copp(path, limits, model, n: int, coulomb) -> BaselineResult:
                                                a_boundary=(0.0, 0.0))
         try:
             sd2 = np.asarray(copp.solver.topp2_ra.solve(problem), dtype=float)      # ṡ² at the columns
+            if jerk is not None:
+                # The same jerk margin as topto's own laws keep (the limit is checked every 0.1 ms).
+                cap = jerk * (1.0 - LIMIT_MARGIN)
+                arm.add_jerk_limits(cap, -cap, start_idx_s=0, length=columns.size)
+                third = copp.solver.topp3_socp.Problem(arm.constraints, np.maximum(sd2, 1e-9), idx_s_start=0,
+                                                       num_stationary_max=1)
+                sd2 = np.asarray(copp.solver.topp3_socp.solve(third).a, dtype=float)
         except copp.CoppError as exc:
             raise LearningError(f"copp found no parametrisation of the path under these limits ({exc})") from None
         return np.sqrt(np.maximum(sd2, 0.0))
 
-    return _replanned("copp", solve, path, limits, model, n, coulomb)
+    return _replanned("copp" if jerk is None else "copp-jerk", solve, path, limits, model, n, coulomb)
+
+
+def _third_derivative(path, s: np.ndarray, step: float = 1e-5) -> np.ndarray:
+    """q‴ at ``s`` by central differences of q″ (one-sided at the ends) [rad]."""
+    up, down = np.minimum(s + step, 1.0), np.maximum(s - step, 0.0)
+    return (path.ddq(up) - path.ddq(down)) / (up - down)[:, None]
 
 
 def _replanned(name: str, solve, path, limits, model, n: int, coulomb) -> BaselineResult:
