@@ -23,6 +23,8 @@ def register_paths(register):
     register("cosine", "topto.paths.cartesian:cosine", summary="the paper's cosine curve, tool down (IK)")
     register("joint", "topto.paths.joint_file:joint_path",
              summary="spline through joint waypoints from a CSV or JSON file")
+    register("program", "topto.paths.program:program_path",
+             summary="moves run as one path without stopping: a folder of waypoint files, or a .toml listing them")
 
 
 @hookimpl

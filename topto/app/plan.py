@@ -27,6 +27,7 @@ from topto.core.files import write_json
 from topto.core.problem import build_problem
 from topto.learners import _kernels
 from topto.method import Method, Outcome
+from topto.paths.program import ProgramPath, junction_records
 from topto.plants.wrappers import wrap
 from topto.robots.limits import resolve_limits
 from topto.robots.robot import load_robot
@@ -141,6 +142,10 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
                 recorder.interrupted()
                 raise Interrupted(f"interrupted after {len(summary['interactions'])} complete run(s) on the "
                                   f"plant, kept in {out}; run it again with: topto plan --resume {out}") from None
+            if isinstance(path, ProgramPath) and outcome.runs:
+                # How the last run passes each junction: the boundary velocities that chain the moves.
+                summary["program"] = {"parts": list(path.parts),
+                                      "junctions": junction_records(path, outcome.runs[-1].trajectory)}
             recorder.finished(outcome)
             _raise_if_stopped(outcome, out)
             _baselines(config, earlier, summary, path, limits, robot, problem, plant, out, say)

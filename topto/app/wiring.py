@@ -53,7 +53,10 @@ class Checked:
 
 
 def _path_name_and_file(name: str, registry) -> tuple[str, str | None]:
-    """A registered path name, or else a waypoint file for the ``joint`` path."""
+    """A registered path name, or else a program (a folder or a ``.toml``) for the ``program``
+    path, or a waypoint file for the ``joint`` path."""
+    if name not in registry.names("path") and (os.path.isdir(name) or name.lower().endswith(".toml")):
+        return "program", name
     if name not in registry.names("path") and (
             name.lower().endswith((".csv", ".json")) or os.sep in name or os.path.exists(name)):
         return "joint", name
