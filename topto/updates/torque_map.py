@@ -46,7 +46,7 @@ import numpy as np
 from topto.core.checks import check_number
 from topto.core.constraints import LIMIT_MARGIN, KinematicConstraints, LinearRows
 from topto.core.errors import ConfigError, InfeasiblePath, LearningError
-from topto.core.jerk import AveragedLaw, jerk_limited
+from topto.core.jerk import JERK_MARGIN, ROW_PERIOD, AveragedLaw, jerk_limited, jerk_ratio, row_ratios
 from topto.core.problem import PhaseProblem
 from topto.core.topp import TIGHTENINGS, time_optimal
 from topto.core.trajectory import Trajectory
@@ -353,7 +353,7 @@ class TorqueMapUpdate(Update):
         std = e.fit.predict(e.s, ref[0], ref[1])[1]
         swing = self._transient_margins(e.loop, clean, e.s, e.measured, e.period)
         try:
-            targets = [time_optimal(self._rows_at(e, ref[0], std, swing), ctx.path), *also]
+            targets = [time_optimal(self._rows_at(e, ref[0], std, swing), ctx.path, jerk=ctx.jerk), *also]
         except LearningError:
             targets = list(also)
         steps = [self._between(e, clean, fast, allowed, envelope) for fast in targets
@@ -382,10 +382,20 @@ class TorqueMapUpdate(Update):
         if envelope:
             columns, slow_x, fast_x = _upper_envelope(columns, slow_x, fast_x)
         kinematic = KinematicConstraints(ctx.path, ctx.velocity, ctx.acceleration)
+        # With jerk limits each mix is averaged over the shorter of the two laws' windows that keeps
+        # them (their plans were drawn in to those windows, a mix's own would be the longest the
+        # plan needs as it is), else over the window it needs.
+        windows = sorted(law.window for law in (clean, fast) if isinstance(law, AveragedLaw))
 
         def law(step: float) -> Trajectory:
             mixed = Trajectory(ctx.path, columns, np.sqrt(np.maximum((1 - step) * slow_x + step * fast_x, 0.0)))
-            return mixed if ctx.jerk is None else jerk_limited(mixed, ctx.jerk, kinematic)
+            if ctx.jerk is None:
+                return mixed
+            for window in windows:
+                kept = AveragedLaw.of(mixed, window)
+                if _within_jerk(kept, ctx.jerk, kinematic):
+                    return kept
+            return jerk_limited(mixed, ctx.jerk, kinematic)
 
         def keeps(step: float) -> bool:
             excess = self._excess(e, law(step))
@@ -728,6 +738,13 @@ def _solved(constraints: TorqueMapConstraints, path, window: float, jerk, tighte
     plant will run."""
     return time_optimal(constraints, path, smooth=0.0 if jerk is not None else window, tightenings=tightenings,
                         jerk=jerk)
+
+
+def _within_jerk(law: Trajectory, jerk, kinematic: KinematicConstraints) -> bool:
+    """``law`` keeps the jerk limits (less their margin) and the kinematic rows where its plan did."""
+    plan = _plan_of(law)
+    return (jerk_ratio(law, np.asarray(jerk) * (1.0 - JERK_MARGIN)) <= 1.0
+            and float(row_ratios(kinematic, law.sample(ROW_PERIOD), plan).max(initial=0.0)) <= 1.0)
 
 
 def _plan_of(law: Trajectory) -> Trajectory:
