@@ -8,9 +8,9 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 from typer.testing import CliRunner
 
-from conftest import one_line_error
 from topto.app.cli import app
 from topto.core.errors import PathError
 from topto.paths.program import junction_records, program_files, program_path

@@ -108,7 +108,7 @@ def junction_records(path: ProgramPath, trajectory) -> list[dict]:
     """Each junction of ``path`` as ``trajectory`` passes it: the program's s and ṡ [1/s], ṡ of the
     move that ends and of the one that starts in their own parameters [1/s] (each move's s runs
     over [0, 1]), and the joint velocities [rad/s]."""
-    records = []
+    records: list[dict] = []
     if path.junctions.size == 0:
         return records
     sd = trajectory.states_at(path.junctions)[0]
