@@ -1,8 +1,9 @@
 """Jerk limits on the plant: servo spikes, tracking error, runs and T, with and without (issue 19).
 
-Two cases on MuJoCo with the ``default`` mismatch, as the headline job runs them: the paper's
-cosine (``topto plan --plant mujoco --path cosine``) and the joint-space pick-and-place of
-``examples/paths/topto6_pick_place.csv``. Each is planned twice with the same seed, without a
+Three cases on MuJoCo with the ``default`` mismatch, as the headline job runs them: the paper's
+cosine (``topto plan --plant mujoco --path cosine``), the joint-space pick-and-place of
+``examples/paths/topto6_pick_place.csv`` and the three-move program ``examples/programs/pick_place``
+(whose junction velocities it prints). Each is planned twice with the same seed, without a
 jerk limit and with ``--jerk-limit`` = ``--level`` × each joint's acceleration limit per second
 (100/s: every joint from rest to its full acceleration in 10 ms at the least), COPP's
 ``copp`` and (with the limit) ``copp-jerk`` baselines run on the plant beside.
@@ -17,7 +18,7 @@ Per plan it prints:
 - the largest tracking error of the final run [mrad];
 - the largest jerk ratio ``|Δq̈ / Δt| / J`` over every sample sent to the plant (from rest).
 
-    python benchmarks/bench_jerk.py [--cases cosine,pick] [--level 100] [--seed 0] [--json FILE]
+    python benchmarks/bench_jerk.py [--cases cosine,pick,program] [--level 100] [--seed 0] [--json FILE]
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ import time
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-CASES = {"cosine": "cosine", "pick": os.path.join(HERE, "..", "examples", "paths", "topto6_pick_place.csv")}
+CASES = {"cosine": "cosine", "pick": os.path.join(HERE, "..", "examples", "paths", "topto6_pick_place.csv"),
+         "program": os.path.join(HERE, "..", "examples", "programs", "pick_place")}
 
 
 def _columns(file: str, prefix: str, dof: int) -> np.ndarray:
@@ -109,6 +111,8 @@ def run(case: str, level: float | None, seed: int) -> dict:
         "relearn_s": statistics.mean([r["learn_s"] for r in runs[1:]]) if len(runs) > 1 else 0.0,
         "jerk_sent": None if jerk is None else max(_jerk_sent(folder(r["k"]), np.asarray(jerk)) for r in runs),
         "baselines": {},
+        # A program's junctions: ṡ there on the final run (nonzero: the arm does not stop).
+        "junction_sd": [j["sd"] for j in summary.get("program", {}).get("junctions", [])],
     }
     for name, b in summary.get("baselines", {}).items():
         where = os.path.join(out, "baselines", name)
@@ -135,6 +139,11 @@ def _print(records: list[dict]) -> None:
               f"{r['T_final']:.4f} | {vs} | {r['spike_step1'][0]:.3f} (j{r['spike_step1'][1]}) | "
               f"{r['spike_final'][0]:.3f} (j{r['spike_final'][1]}) | {r['tracking_mrad']:.2f} | {sent} | "
               f"{r['relearn_s']:.1f} |")
+    for r in records:
+        if r["junction_sd"]:
+            level = "none" if r["jerk_level"] is None else f"{r['jerk_level']:g}/s × a"
+            print(f"\n{r['case']} ({level}): ṡ at the junctions of the final run "
+                  f"{', '.join(f'{v:.3f}' for v in r['junction_sd'])} 1/s")
     print()
     print("| case | jerk limit | baseline | T planned [s] | T run [s] | solve [s] | samples over | peak |τ|/τmax | "
           "spike | max jerk sent / J |")
@@ -156,7 +165,7 @@ def _print(records: list[dict]) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--cases", default="cosine,pick")
+    parser.add_argument("--cases", default="cosine,pick,program")
     parser.add_argument("--level", type=float, default=100.0,
                         help="jerk limit of each joint as a multiple of its acceleration limit [1/s]")
     parser.add_argument("--seed", type=int, default=0)

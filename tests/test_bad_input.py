@@ -84,7 +84,7 @@ CASES = [
     (["--path", "FILE:twice.csv"], ["waypoints 1 and 2 are identical"]),
     (["--path", "FILE:binary.csv"], ["cannot read path file", "binary.csv"]),
     (["--path", "FILE:far.csv"], ["waypoint 2 puts joint joint1 at 1e+300 rad, outside its limits"]),
-    (["--path", "FILE:"], ["path file not found"]),                    # a folder
+    (["--path", "FILE:"], ["back.json", "s must increase strictly"]),   # a folder: a program of its files
     # URDFs.
     (["--robot", "FILE:missing.urdf"], ["URDF file not found", "missing.urdf"]),
     (["--robot", "FILE:text.urdf"], ["malformed XML"]),

@@ -108,7 +108,7 @@ def test_an_unknown_baseline_is_refused_before_any_work(tmp_path):
     from topto.app.cli import app
 
     result = CliRunner().invoke(app, ["plan", "--baseline", "ni-like,toppra", "--out", str(tmp_path)])
-    known = "ni, toppra, copp, dp-torque, oracle, oracle-verified, oracle-grid"
+    known = "ni, toppra, copp, copp-jerk, dp-torque, oracle, oracle-verified, oracle-grid"
     assert result.exit_code == 2 and f"unknown baseline ni-like (known: {known})" in result.stderr
 
 

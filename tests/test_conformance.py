@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -49,7 +51,8 @@ def joint_file(tmp_path, robot):
 @pytest.mark.parametrize("name", REGISTRY.names("path"))
 def test_path_conformance(name, robot, joint_file):
     factory = _load("path", name)
-    options = {"file": joint_file} if name == "joint" else {}
+    program = os.path.join(os.path.dirname(__file__), os.pardir, "examples", "programs", "pick_place")
+    options = {"joint": {"file": joint_file}, "program": {"file": program}}.get(name, {})
     check_path(factory(robot, **options), robot=robot)
 
 

@@ -145,6 +145,15 @@ def test_plan_with_a_jerk_limit_runs_within_it_end_to_end(tmp_path):
     assert summary["final"]["status"] == "violation-free"
     for record in summary["interactions"]:
         assert np.all(_jerk_at_samples(str(out), record["k"]) <= 1.0 + 1e-9), record["k"]
+    # The export rebuilds the averaged law and checks the jerk limit at its own rate.
+    exported = runner.invoke(app, ["export", str(out), "--format", "csv", "--rate", "250",
+                                   "-o", str(tmp_path / "t.csv")])
+    assert exported.exit_code == 0, exported.output
+    summary["limits"]["jerk"] = [1.0] * 6
+    (out / "summary.json").write_text(json.dumps(summary))
+    refused = runner.invoke(app, ["export", str(out), "--format", "csv", "-o", str(tmp_path / "u.csv")])
+    one_line_error(refused, "not exported", "jerk", status=None)
+    assert not (tmp_path / "u.csv").exists()
 
 
 @pytest.mark.parametrize("value, fragment", [

@@ -39,7 +39,7 @@ joint_limits:
 """ for j, v, a, t in zip(JOINTS, VELOCITY, ACCELERATION, TORQUE, strict=True))
 
 TOML = "".join(f"[{j}]\nvelocity = {v}\ntorque = {t}\n"
-               for j, v, t in zip(JOINTS, VELOCITY, TORQUE, strict=True)) + "jerk = 5000\n"   # joint6's: not used
+               for j, v, t in zip(JOINTS, VELOCITY, TORQUE, strict=True))
 
 
 def _plan(*args):

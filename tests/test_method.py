@@ -128,8 +128,9 @@ def test_an_update_can_replace_the_constraint_rows_and_the_method_relearns_on_th
 def test_the_method_module_is_short_and_does_no_file_io():
     source = open(METHOD, encoding="utf-8").read()
     # 250 until the improvement after a clean run (torque-map), its replay on resume, the
-    # update's time counted in the relearn and the continuous solve as fallback came in.
-    assert len(source.splitlines()) < 290
+    # update's time counted in the relearn and the continuous solve as fallback came in; 290
+    # until each run was kept within the jerk limits.
+    assert len(source.splitlines()) < 300
     imported = set()
     for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):

@@ -190,7 +190,7 @@ def test_the_python_api_keeps_marking():
     ({"grid": (3, 2.0)}, "grid must be two integers N x M, got (3, 2.0)"),
     ({"baselines": "ni"}, "baselines must be a list of names, got 'ni'"),
     ({"baselines": ["nope"]},
-     "unknown baseline nope (known: ni, toppra, copp, dp-torque, oracle, oracle-verified, oracle-grid)"),
+     "unknown baseline nope (known: ni, toppra, copp, copp-jerk, dp-torque, oracle, oracle-verified, oracle-grid)"),
 ])
 def test_check_config_names_the_option_and_the_bad_value(change, message):
     with pytest.raises(ConfigError) as info:

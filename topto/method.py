@@ -92,8 +92,7 @@ class Method:
         margin, window: Judging of the samples (:func:`~topto.updates.violations.find_violations`).
         go_on_after_trip: A torque trip is a violation to learn from (else the method stops).
         progress: ``progress(episodes_done, episode_cap)`` while learning.
-        jerk: Per-joint jerk limits [rad/s³] every run's trajectory is kept within (None: none),
-            :meth:`~topto.learners.base.LearnResult.jerk_limited`.
+        jerk: Per-joint jerk limits [rad/s³] every run keeps (None: none), ``LearnResult.jerk_limited``.
     """
 
     problem: PhaseProblem
@@ -221,14 +220,11 @@ class Method:
             self._update_s += time.perf_counter() - t0
 
     def _execute(self, k: int, learned: LearnResult, verifying: bool, problem: PhaseProblem) -> Run:
-        """Run ``learned``'s trajectory on the plant (within the jerk limits, if any, and
-        ``problem``'s rows) and judge what it measured (no marks yet)."""
-        if self.jerk is not None:
-            try:
-                learned = learned.jerk_limited(self.problem, self.path, self.jerk, problem.constraints)
-            except (ToptoError, ValueError) as exc:
-                raise Stop("relearn-failed", LearningError(f"run {k}: {first_line(exc)}"), None,
-                           f"run {k}: {first_line(exc)}") from None
+        """Run ``learned``'s trajectory on the plant (within the jerk limits and ``problem``'s rows) and judge it."""
+        try:                            # itself without a jerk limit
+            learned = learned.jerk_limited(self.problem, self.path, self.jerk, problem.constraints)
+        except (ToptoError, ValueError) as exc:
+            raise Stop("relearn-failed", LearningError(f"run {k}: {first_line(exc)}"), None, first_line(exc)) from None
         trajectory = learned.trajectory(self.problem, self.path)
         t0 = time.perf_counter()
         fault: PlantError | None = None
@@ -279,14 +275,13 @@ class Method:
         return problem.with_rows(constraints) if self.update.continuous else problem.with_constraints(constraints)
 
     def _relearn(self, problem: PhaseProblem, failed: Run) -> LearnResult:
-        """Learn again on the changed problem, continuing from the learner's state; after a
-        continuous update, the continuous solve on its rows is the relearn (the grid learner's
-        time law would be replaced by it, and its ṡ rows can miss a passage the solve finds)."""
+        """Learn again on the changed problem from the learner's state; after a continuous update, the
+        continuous solve on its rows (the grid's ṡ rows can miss a passage the solve finds)."""
         try:
             if self.update.continuous:
-                learned = dataclasses.replace(failed.learned, status="solved", episodes=0, learn_s=0.0,
-                                              first_success_episode=None, first_success_s=None,
-                                              history=np.zeros((0, 2)), successes=0, stall_resets=0)
+                learned = dataclasses.replace(failed.learned, status="solved", episodes=0, learn_s=0.0, successes=0,
+                                              first_success_episode=None, first_success_s=None, stall_resets=0,
+                                              history=np.zeros((0, 2)), window=0.0)
                 learned = learned.refined(problem, self.path)
             else:
                 learned = self.learner.learn(problem, state=failed.learned.state, progress=self.progress)

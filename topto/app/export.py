@@ -36,6 +36,7 @@ import numpy as np
 from topto.core.checks import check_number
 from topto.core.errors import ConfigError, ToptoError, first_line, one_line, read_text
 from topto.core.files import atomic_write_bytes, csv_text
+from topto.core.jerk import jerk_of
 from topto.core.problem import available_memory
 from topto.core.safety import MAX_SAMPLES, SafetyError, check_sample_count
 from topto.core.trajectory import Trajectory, TrajectorySample
@@ -72,6 +73,7 @@ class RunTrajectory:
         joint_names: Joint order of every vector.
         control_period: The run's control period [s].
         velocity, acceleration: Joint limits [rad/s], [rad/s²], shape ``(dof,)``.
+        jerk: Joint jerk limits [rad/s³], shape ``(dof,)``, or None (the run had none).
         measured_t, measured_tau: What the plant measured on this run: times [s] ``(K,)`` and
             torques [N·m] ``(K, dof)``; None when the trajectory was not run on the plant.
     """
@@ -86,6 +88,7 @@ class RunTrajectory:
     acceleration: np.ndarray
     measured_t: np.ndarray | None = None
     measured_tau: np.ndarray | None = None
+    jerk: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -117,7 +120,7 @@ def export(run_dir: str, fmt: str, output: str, *, rate: float | None = None, ru
     Raises:
         ConfigError: bad input (not a run directory, no such run, no final trajectory yet,
             unknown format, bad rate, unwritable ``output``).
-        SafetyError: a sample is over a velocity or acceleration limit (nothing is written).
+        SafetyError: a sample is over a velocity, acceleration or jerk limit (nothing is written).
     """
     fmt = check_format(fmt)
     output = check_output(output)
@@ -213,6 +216,20 @@ def _limits(summary: dict, dof: int, file: str) -> tuple[np.ndarray, np.ndarray]
             raise ConfigError(f"{file} is damaged: limits.{key} is not {dof} positive numbers")
         out.append(values)
     return out[0], out[1]
+
+
+def _jerk_limit(summary: dict, dof: int, file: str) -> np.ndarray | None:
+    """The run's jerk limits [rad/s³] from ``summary.json``, or None when it had none."""
+    value = _field(summary, "limits", dict, file).get("jerk")
+    if value is None:
+        return None
+    try:
+        jerk = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        jerk = np.zeros(0)
+    if jerk.shape != (dof,) or not np.all(jerk > 0):
+        raise ConfigError(f"{file} is damaged: limits.jerk is not {dof} positive numbers")
+    return jerk
 
 
 def select_run(run_dir: str, summary: dict, run: int | None) -> tuple[int, bool, str | None]:
@@ -384,7 +401,7 @@ def load_run_trajectory(run_dir: str, run: int | None = None, registry=None) -> 
     _check_against_record(trajectory, os.path.join(base, "trajectory.csv"), period, robot.joint_names)
     t, tau = _measurement(folder, robot.dof) if folder is not None else (None, None)
     return RunTrajectory(run_dir, k, final, trajectory, tuple(robot.joint_names), period, velocity, acceleration,
-                         t, tau)
+                         t, tau, _jerk_limit(summary, robot.dof, where))
 
 
 # Sampling and checking -----------------------------------------------------------------------
@@ -403,7 +420,7 @@ def export_sample(rt: RunTrajectory, dt: float | None = None) -> tuple[Trajector
 
 
 def check_limits(sample: TrajectorySample, rt: RunTrajectory, rate: float) -> None:
-    """SafetyError (one line: joint, time, ratio) if any sample's |q̇| or |q̈| is over the run's limit,
+    """SafetyError (one line: joint, time, ratio) if any sample's |q̇|, |q̈| or jerk is over the run's limit,
     or any value is not finite; ``rate`` [Hz] is named in the message."""
     for what, values in (("position", sample.q), ("velocity", sample.qd), ("acceleration", sample.qdd)):
         bad = ~np.isfinite(values)
@@ -412,8 +429,10 @@ def check_limits(sample: TrajectorySample, rt: RunTrajectory, rate: float) -> No
             raise SafetyError(f"not exported: joint {rt.joint_names[j]} {what} is {values[i, j]} at "
                               f"t = {sample.t[i]:.6f} s")
     worst = None
-    for what, values, limit, unit in (("velocity", sample.qd, rt.velocity, "rad/s"),
-                                      ("acceleration", sample.qdd, rt.acceleration, "rad/s²")):
+    kinds = [("velocity", sample.qd, rt.velocity, "rad/s"), ("acceleration", sample.qdd, rt.acceleration, "rad/s²")]
+    if rt.jerk is not None:        # finite differences of q̈ at the export rate, from rest
+        kinds.append(("jerk", jerk_of(sample), rt.jerk, "rad/s³"))
+    for what, values, limit, unit in kinds:
         ratio = np.abs(values) / limit
         i, j = np.unravel_index(np.argmax(ratio), ratio.shape)
         if ratio[i, j] > 1.0 and (worst is None or ratio[i, j] > worst[0]):

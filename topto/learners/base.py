@@ -85,8 +85,9 @@ class LearnResult:
     def jerk_limited(self, problem: PhaseProblem, path, jerk, constraints=None) -> "LearnResult":
         """This result run averaged over the shortest window (and slowed as little as needed) that
         keeps its law within the per-joint ``jerk`` limits [rad/s³] and ``constraints``' rows
-        (:func:`~topto.core.jerk.limit_jerk`); itself when it already is; its time counts in ``learn_s``."""
-        if self.window > 0.0:
+        (:func:`~topto.core.jerk.limit_jerk`); itself when it already is or ``jerk`` is None; its
+        time counts in ``learn_s``."""
+        if self.window > 0.0 or jerk is None:
             return self
         t0 = time.perf_counter()
         plan = self.trajectory(problem, path)
