@@ -64,11 +64,12 @@ def test_a_jerk_limited_solve_keeps_every_limit_at_every_period_and_costs_under_
     name, path, kinematic, plan = case
     law = time_optimal(kinematic, path, jerk=JERK)
     assert isinstance(law, AveragedLaw)
-    for period in (1e-4, 5e-4, 1e-3, 4e-3):
+    for period in (1e-5, 1e-4, 2e-4, 1.25e-4, 5e-4, 1e-3, 4e-3):
         assert jerk_ratio(law, JERK, period) <= 1.0, (name, period)
-    sample = law.sample(1e-3)
-    assert np.max(np.abs(sample.qd) / kinematic.velocity) <= 1.0
-    assert np.max(np.abs(sample.qdd) / kinematic.acceleration) <= 1.0
+        # Between the planning's own check points too (a servo reads its reference at 1/substeps).
+        sample = law.sample(period)
+        assert np.max(np.abs(sample.qd) / kinematic.velocity) <= 1.0, (name, period)
+        assert np.max(np.abs(sample.qdd) / kinematic.acceleration) <= 1.0, (name, period)
     assert law.duration <= 1.03 * plan.duration, (name, law.duration / plan.duration)
     # The unaveraged law jumps in q̈: 10× over on the first sample at 1 kHz.
     assert jerk_ratio(plan, JERK, 1e-3) > 5.0
@@ -97,8 +98,12 @@ def test_a_grid_law_is_run_averaged_within_the_jerk_limits(robot, line_path, tmp
     law = limited.trajectory(problem, line_path)
     assert isinstance(law, AveragedLaw) and limited.window > 0.0
     assert limited.T == pytest.approx(law.duration) and law.duration < 1.03 * learned.T
-    assert jerk_ratio(law, JERK, 1e-3) <= 1.0
+    for period in (1e-5, 2e-4, 1e-3):
+        assert jerk_ratio(law, JERK, period) <= 1.0
+        assert np.max(np.abs(law.sample(period).qdd) / kinematic.acceleration) <= 1.0
+    assert law.s.size == problem.grid.n          # a grid law keeps its columns (marking maps to them)
     assert limited.jerk_limited(problem, line_path, JERK, kinematic) is limited
+    assert learned.jerk_limited(problem, line_path, None, kinematic) is learned
     file = str(tmp_path / "learned.npz")
     save_learned(file, limited, "f" * 64, keep_state=False)
     back = load_learned(file, "f" * 64, ToptoSarsaPlusLearner())

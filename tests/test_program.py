@@ -33,6 +33,14 @@ def test_a_program_is_one_smooth_path_through_every_move(robot):
         np.testing.assert_allclose(before, after, atol=1e-4 * np.abs(before).max())
 
 
+def test_a_folder_runs_its_files_in_the_order_of_their_names_numbers_as_numbers(tmp_path):
+    for name, target in (("1_approach.csv", "10_c.csv"), ("2_transfer.csv", "2_b.csv")):
+        shutil.copy(os.path.join(PROGRAM, name), tmp_path / target)
+    (tmp_path / "notes.txt").write_text("not a move\n")
+    (tmp_path / "old.csv").mkdir()                      # a folder named like a file: not a move
+    assert [os.path.basename(f) for f in program_files(str(tmp_path))] == ["2_b.csv", "10_c.csv"]
+
+
 def test_a_toml_program_lists_its_moves_relative_to_itself(tmp_path):
     for name in ("1_approach.csv", "2_transfer.csv"):
         shutil.copy(os.path.join(PROGRAM, name), tmp_path / name)
@@ -92,6 +100,8 @@ def test_a_three_move_program_runs_on_mujoco_without_stopping_or_exceeding_a_lim
     assert summary["final"]["status"] == "violation-free"
     final = summary["interactions"][-1]
     assert final["violations"] == 0 and max(final["max_torque_ratio"]) <= 1.0
+    exported = runner.invoke(app, ["export", str(out), "--format", "csv", "-o", str(tmp_path / "program.csv")])
+    assert exported.exit_code == 0, exported.output            # the program rebuilt from its folder
     speeds = [j["sd"] for j in summary["program"]["junctions"]]
     assert len(speeds) == 2 and min(speeds) > 0.5, speeds
     data = np.genfromtxt(out / "interactions" / f"{final['k']:03d}" / "trajectory.csv", delimiter=",", names=True)

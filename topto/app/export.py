@@ -339,7 +339,7 @@ def rebuild_path(run_dir: str, summary: dict, robot, registry):
     if file is not None:
         if not isinstance(file, str):
             raise ConfigError(f"{where} is damaged: 'path_file' is not a file name")
-        if not os.path.isfile(file):
+        if not os.path.exists(file):           # a waypoint file, or a program (a folder or a .toml)
             raise ConfigError(f"the run's waypoint file {file} is gone: put it back to export (the run directory "
                               f"keeps the path only at its grid columns, path.csv)")
     return load_path(PlanConfig(path=file or name), robot, registry)

@@ -28,7 +28,7 @@ __all__ = ["Checked", "preflight", "create", "learner_for", "plant_context", "lo
 #: Plant arguments set by topto itself (from the plant context), with the option that sets them.
 RESERVED_PLANT_OPTIONS = {
     "robot": "--robot", "control_period": "--control-period", "seed": "--seed", "mismatch": "--mismatch",
-    "torque_limit": "--torque-limit", "velocity_limit": "--vel-limit", "jerk_limit": "--jerk-limit", "run_dir": "--out",
+    "torque_limit": "--torque-limit", "velocity_limit": "--vel-limit", "run_dir": "--out",
     "torque_ceiling": "--torque-trip", "trip": "--torque-trip", "on_trip": "--on-trip",
 }
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from topto.core.constraints import LIMIT_MARGIN, KinematicConstraints, LinearRows, sdd_bounds, validate_limits
 from topto.core.errors import ConfigError, LearningError
+from topto.core.jerk import JERK_MARGIN
 from topto.robots.robot import inverse_dynamics, path_torque_terms
 
 __all__ = ["TorqueConstraints", "BaselineResult", "run_baseline", "BASELINES", "ORACLES"]
@@ -393,7 +394,7 @@ def _copp(path, limits, model, n: int, coulomb, jerk=None) -> BaselineResult:
         q, dq, ddq = path.derivatives(columns)[:3]
         arm = copp.Robot(path.dof, inverse_dynamics=inverse)
         arm.append_s(columns)
-        arm.set_q(q, dq, ddq, 0, dddq=_third_derivative(path, columns))
+        arm.set_q(q, dq, ddq, 0, **({} if jerk is None else {"dddq": _third_derivative(path, columns)}))
         arm.add_velocity_limits(vel, -vel, start_idx_s=0, length=columns.size)
         arm.add_acceleration_limits(acc, -acc, start_idx_s=0, length=columns.size)
         arm.add_torque_limits(tau, -tau, start_idx_s=0, length=columns.size)
@@ -403,7 +404,7 @@ def _copp(path, limits, model, n: int, coulomb, jerk=None) -> BaselineResult:
             sd2 = np.asarray(copp.solver.topp2_ra.solve(problem), dtype=float)      # ṡ² at the columns
             if jerk is not None:
                 # The same jerk margin as topto's own laws keep (the limit is checked every 0.1 ms).
-                cap = jerk * (1.0 - LIMIT_MARGIN)
+                cap = jerk * (1.0 - JERK_MARGIN)
                 arm.add_jerk_limits(cap, -cap, start_idx_s=0, length=columns.size)
                 third = copp.solver.topp3_socp.Problem(arm.constraints, np.maximum(sd2, 1e-9), idx_s_start=0,
                                                        num_stationary_max=1)
@@ -416,7 +417,7 @@ def _copp(path, limits, model, n: int, coulomb, jerk=None) -> BaselineResult:
 
 
 def _third_derivative(path, s: np.ndarray, step: float = 1e-5) -> np.ndarray:
-    """q‴ at ``s`` by central differences of q″ (one-sided at the ends) [rad]."""
+    """q‴ = d³q/ds³ at ``s`` by central differences of q″ (one-sided at the ends) [rad]."""
     up, down = np.minimum(s + step, 1.0), np.maximum(s - step, 0.0)
     return (path.ddq(up) - path.ddq(down)) / (up - down)[:, None]
 

@@ -36,8 +36,8 @@ from topto.core.errors import LearningError
 from topto.core.trajectory import Trajectory, TrajectorySample
 
 __all__ = ["AveragedLaw", "limit_jerk", "jerk_limited", "jerk_of", "jerk_ratio", "jerk_ratios", "jerk_excess",
-           "row_ratios", "by_point", "shortest_window", "end_window", "clip_peaks", "clipped", "CHECK_PERIOD",
-           "JERK_MARGIN", "ROW_PERIOD"]
+           "row_ratios", "by_point", "shortest_window", "end_window", "clip_peaks", "clipped", "verified",
+           "CHECK_PERIOD", "JERK_MARGIN", "ROW_PERIOD", "FINAL_PERIOD", "MIN_WINDOW"]
 
 #: Period of the planning check of jerk [s]: a tenth of a 1 kHz controller's, so that each
 #: period's mean of q⃛ is close to its largest value (the check at any coarser period is then
@@ -46,8 +46,13 @@ CHECK_PERIOD = 1e-4
 #: Part of each jerk limit the planned law keeps free [-] (the check's mean over 0.1 ms
 #: may miss a little of a peak).
 JERK_MARGIN = 0.01
-#: Period at which the averaged law is checked against the constraint rows [s].
+#: Period at which the averaged law is checked against the constraint rows while it is planned [s].
 ROW_PERIOD = 2.5e-4
+#: Period of the final check of every averaged law, rows and jerk [s]: the shortest control
+#: period topto takes (what lies between two of its samples is bounded from their difference).
+FINAL_PERIOD = 1e-5
+#: Shortest averaging window [s] (shorter ones lose digits in the difference of two integrals).
+MIN_WINDOW = 1e-6
 #: Bisection steps on the window (a relative precision of about 1e-3).
 WINDOW_STEPS = 14
 #: Longest window tried, × the plan's T [-]: beyond it the plan is slowed instead.
@@ -78,8 +83,10 @@ class AveragedLaw(Trajectory):
         window = float(window)
         if not (window > 0.0 and np.isfinite(window)):
             raise ValueError(f"averaging window must be > 0, got {window}")
+        if window < MIN_WINDOW:
+            raise ValueError(f"averaging window must be ≥ {MIN_WINDOW:g} s, got {window:g}")
         times = _column_times(plan, window)
-        sd = _plan_state(plan, times)[2] - _plan_state(plan, times - window)[2]
+        sd = _plan_state(plan, times)[1] - _plan_state(plan, times - window)[1]        # ṡ_W = Δs / W
         sd = np.maximum(sd / window, 1e-12)
         sd[0] = sd[-1] = 0.0
         law = cls(plan.path, plan.s, sd, plan, window)
@@ -332,12 +339,45 @@ def _row_excess(constraints: ConstraintSet, law: Trajectory, plan: Trajectory) -
     return float(row_ratios(constraints, law.sample(ROW_PERIOD), plan).max(initial=0.0))
 
 
+def _bound_between(ratio: np.ndarray) -> np.ndarray:
+    """A bound of a sampled ratio between its samples: the larger neighbour and half their step
+    (a value with a kink between two samples rises at most that much past them)."""
+    if ratio.size < 2:
+        return ratio
+    step = np.abs(np.diff(ratio))
+    return np.maximum(ratio[:-1], ratio[1:]) + 0.5 * step
+
+
+def verified(law: AveragedLaw, jerk, constraints: ConstraintSet | None = None,
+             plan: Trajectory | None = None) -> AveragedLaw:
+    """``law`` slowed as a whole until its rows (widened to ``plan``'s own values, as in
+    :func:`row_ratios`) hold between every two samples at :data:`FINAL_PERIOD`
+    (:func:`_bound_between`: row values are continuous) and its jerk at them: the planning checks
+    sample every 0.25 and 0.1 ms, a plant's check may sample every 10 µs, between them."""
+    jerk = np.asarray(jerk, dtype=float)
+    for _ in range(SLOWINGS):
+        sample = law.sample(FINAL_PERIOD)
+        rows = 0.0 if constraints is None else float(_bound_between(row_ratios(constraints, sample, plan)).max(
+            initial=0.0))
+        # Jerk steps where s⃛ does (no bound between samples): a difference over any period is a
+        # mean of q⃛ over it, within the values on either side of such a step, which these are.
+        jerks = float((np.abs(jerk_of(sample)) / jerk).max(initial=0.0))
+        if not np.isfinite(rows):
+            raise LearningError("the averaged trajectory leaves a row that allows rest only")
+        if rows <= 1.0 and jerks <= 1.0:
+            return law
+        assert law.plan is not None
+        k = max(np.sqrt(max(rows, 1.0)), max(jerks, 1.0) ** (1.0 / 3.0)) * (1.0 + 1e-9)
+        law = AveragedLaw.of(_slowed(law.plan, k), law.window * k)
+    raise LearningError("the averaged trajectory stays over its limits between samples however slow")
+
+
 def _slowed(plan: Trajectory, factor: float) -> Trajectory:
     """``plan`` taking ``factor`` times as long (ṡ / factor)."""
     return Trajectory(plan.path, plan.s, plan.sd / factor)
 
 
-def limit_jerk(plan: Trajectory, jerk, constraints: ConstraintSet | None = None) -> AveragedLaw:
+def limit_jerk(plan: Trajectory, jerk, constraints: ConstraintSet | None = None, clip: bool = True) -> AveragedLaw:
     """``plan`` averaged over the shortest window (and slowed as little as needed) that keeps it
     within ``jerk`` and ``constraints``' rows: the law to run.
 
@@ -349,6 +389,8 @@ def limit_jerk(plan: Trajectory, jerk, constraints: ConstraintSet | None = None)
         jerk: Per-joint jerk limits [rad/s³], shape ``(dof,)``.
         constraints: Rows the averaged law must keep (None: only the jerk is checked), where the
             plan itself was within them (:func:`row_ratios` with the plan).
+        clip: Try the plan with its peaks held (it has more columns than the plan: not for a grid
+            law whose columns a marking update reads).
 
     Raises:
         LearningError: no window and slowing within :data:`SLOWINGS` steps is enough (a path whose
@@ -356,12 +398,12 @@ def limit_jerk(plan: Trajectory, jerk, constraints: ConstraintSet | None = None)
     """
     jerk = np.asarray(jerk, dtype=float)
     best = _whole(plan, jerk, constraints)
-    held = clipped(plan, jerk)
+    held = clipped(plan, jerk) if clip else None
     if held is not None:
         law = _rows_kept(AveragedLaw.of(*held), constraints, plan)
         if law.duration < best.duration:
             best = law
-    return best
+    return verified(best, jerk * (1.0 - JERK_MARGIN / 2), constraints, plan)
 
 
 #: The same function under the name the callers read best.
@@ -435,11 +477,11 @@ def _shortest_window(plan: Trajectory, jerk: np.ndarray) -> tuple[float, float]:
         ratio = jerk_ratio(AveragedLaw.of(plan, hi), jerk)
     if ratio > 1.0:
         return hi, ratio
-    lo = 0.0 if hi <= 1e-3 else 0.5 * hi
+    lo = MIN_WINDOW if hi <= 1e-3 else 0.5 * hi
     best = ratio
     for _ in range(WINDOW_STEPS):
         mid = 0.5 * (lo + hi)
-        if mid <= 0.0:
+        if mid <= MIN_WINDOW:
             break
         r = jerk_ratio(AveragedLaw.of(plan, mid), jerk)
         if r <= 1.0:

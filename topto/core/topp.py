@@ -37,6 +37,7 @@ import numpy as np
 from topto.core.constraints import MAX_FRACTIONS, ConstraintSet, KinematicConstraints
 from topto.core.errors import LearningError
 from topto.core.jerk import (
+    JERK_MARGIN,
     ROW_PERIOD,
     AveragedLaw,
     by_point,
@@ -47,6 +48,7 @@ from topto.core.jerk import (
     jerk_limited,
     row_ratios,
     shortest_window,
+    verified,
 )
 from topto.core.jit import njit
 from topto.core.path import Path
@@ -318,19 +320,20 @@ def _averaged_optimal(constraints: ConstraintSet, path: Path, s: np.ndarray, row
     plan = _solve_shrunk(rows, s, x_cap, path, np.ones(s.size), np.ones(s.size))
     full = shortest_window(plan, jerk)
     held = clipped(plan, jerk)
-    best = None
+    best, failure = None, None
     tries = [(full, False), (end_window(plan, jerk), False)] + ([] if held is None else [(held[1], True)])
     for window, clip in tries:
         try:
             law = _drawn_in(constraints, rows, s, x_cap, path, jerk, window, tightenings, clip)
-        except LearningError:
-            if best is None and window == full:
-                raise
+        except LearningError as exc:
+            failure = exc
             continue
         if best is None or law.duration < best.duration:
             best = law
-    assert best is not None
-    return best
+    if best is None:
+        assert failure is not None
+        raise failure
+    return verified(best, jerk * (1.0 - JERK_MARGIN / 2), constraints)
 
 
 def _drawn_in(constraints, rows, s, x_cap, path, jerk, window: float, tightenings: int,

@@ -91,7 +91,8 @@ class LearnResult:
             return self
         t0 = time.perf_counter()
         plan = self.trajectory(problem, path)
-        law = jerk_limited(plan, jerk, constraints)
+        # A grid law keeps its columns (a marking update maps the samples to them): no held peaks.
+        law = jerk_limited(plan, jerk, constraints, clip=self.refined_s is not None)
         assert law.plan is not None
         return dataclasses.replace(self, refined_s=law.plan.s, refined_sd=law.plan.sd, window=law.window,
                                    T=law.duration,

@@ -7,7 +7,10 @@ order of their names) or a ``.toml`` file listing them::
     paths = ["approach.csv", "transfer.csv", "retract.csv"]
 
 Each move must start where the one before it ends (its first waypoint is the other's last,
-to 1e-6 rad). The moves become one spline through all their waypoints (:class:`ProgramPath`),
+to 1e-6 rad). A folder's files run in the order of their names, numbers read as numbers
+(``2_b.csv`` before ``10_a.csv``). The program spaces all waypoints by their distance in joint
+space: a move's own ``s`` column is not used, and each move's parameter in ``summary.json`` is
+that spacing over its own waypoints. The moves become one spline through all their waypoints (:class:`ProgramPath`),
 so the junctions are as smooth as any waypoint (q″ continuous) and one time law runs the
 whole program: it passes each junction at the speed the limits allow there, never stopping
 unless they make it. ``summary.json``'s ``program`` gives, for the final run, each junction's
@@ -18,6 +21,7 @@ two moves) and the joint velocities there.
 from __future__ import annotations
 
 import os
+import re
 
 import numpy as np
 
@@ -57,7 +61,8 @@ def program_files(source: str) -> list[str]:
     """The waypoint files of a program folder or ``.toml`` file, in run order (absolute paths)."""
     label = os.path.basename(os.path.normpath(source)) or source
     if os.path.isdir(source):
-        files = sorted(f for f in os.listdir(source) if f.lower().endswith(WAYPOINT_SUFFIXES))
+        files = sorted((f for f in os.listdir(source) if f.lower().endswith(WAYPOINT_SUFFIXES)
+                        and os.path.isfile(os.path.join(source, f))), key=_natural)
         found = [os.path.join(source, f) for f in files]
     else:
         data = parse_toml(read_text(source, "program file", PathError), source)
@@ -71,6 +76,11 @@ def program_files(source: str) -> list[str]:
     if len(found) < 2:
         raise PathError(f"{label}: a program needs at least 2 waypoint files (.csv, .json), found {len(found)}")
     return [os.path.abspath(f) for f in found]
+
+
+def _natural(name: str) -> list:
+    """Sort key of a file name with its numbers read as numbers (``2_b.csv`` before ``10_a.csv``)."""
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
 
 
 def program_path(robot, file: str | None = None, degree: int = 5) -> ProgramPath:
@@ -95,6 +105,11 @@ def program_path(robot, file: str | None = None, degree: int = 5) -> ProgramPath
                             f"waypoint of the one before it")
     q = np.vstack([waypoints[0], *(w[1:] for w in waypoints[1:])])
     chord = np.linalg.norm(np.diff(q, axis=0), axis=1)
+    if np.any(chord <= 0):
+        k = int(np.argmax(chord <= 0))
+        move = int(np.searchsorted(np.cumsum([w.shape[0] - 1 for w in waypoints]), k, side="right"))
+        raise PathError(f"{names[min(move, len(names) - 1)]}: two waypoints in a row are identical (a program "
+                        f"spaces its waypoints by their distance)")
     s = np.concatenate([[0.0], np.cumsum(chord)]) / chord.sum()
     starts = np.cumsum([0] + [w.shape[0] - 1 for w in waypoints])       # waypoint index of each move's start
     path = ProgramPath(s, q, robot.joint_names, name="program", degree=min(degree, 3) if q.shape[0] < 6 else degree)

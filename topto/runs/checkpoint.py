@@ -137,8 +137,11 @@ def load_learned(file: str, fingerprint: str, learner, state_file: str | None = 
         if not isinstance(values.get("T"), (int, float)) or isinstance(values.get("T"), bool):
             raise ValueError("T is not a number")
         window = values.get("window", 0.0)
-        if isinstance(window, bool) or not isinstance(window, (int, float)) or not 0.0 <= window < np.inf:
-            raise ValueError("window is not a number ≥ 0")
+        if isinstance(window, bool) or not isinstance(window, (int, float)) or not 0.0 <= window < np.inf or \
+                0.0 < window < 1e-6:
+            raise ValueError("window is not 0 or a number ≥ 1e-6 s")
+        if window > 0.0 and not {"refined_s", "refined_sd"} <= set(arrays):
+            raise ValueError("an averaged time law without its refined law")
         optional = {k: arrays[k] for k in _OPTIONAL_ARRAYS if k in arrays}
         if optional and (len(optional) != 2 or optional["refined_s"].shape != optional["refined_sd"].shape
                          or optional["refined_s"].ndim != 1 or optional["refined_s"].dtype.kind != "f"

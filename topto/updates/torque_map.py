@@ -46,7 +46,7 @@ import numpy as np
 from topto.core.checks import check_number
 from topto.core.constraints import LIMIT_MARGIN, KinematicConstraints, LinearRows
 from topto.core.errors import ConfigError, InfeasiblePath, LearningError
-from topto.core.jerk import JERK_MARGIN, ROW_PERIOD, AveragedLaw, jerk_limited, jerk_ratio, row_ratios
+from topto.core.jerk import JERK_MARGIN, ROW_PERIOD, AveragedLaw, jerk_limited, jerk_ratio, row_ratios, verified
 from topto.core.problem import PhaseProblem
 from topto.core.topp import TIGHTENINGS, time_optimal
 from topto.core.trajectory import Trajectory
@@ -394,7 +394,7 @@ class TorqueMapUpdate(Update):
             for window in windows:
                 kept = AveragedLaw.of(mixed, window)
                 if _within_jerk(kept, ctx.jerk, kinematic):
-                    return kept
+                    return verified(kept, np.asarray(ctx.jerk) * (1.0 - JERK_MARGIN / 2), kinematic, mixed)
             return jerk_limited(mixed, ctx.jerk, kinematic)
 
         def keeps(step: float) -> bool:
