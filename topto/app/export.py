@@ -206,30 +206,27 @@ def _field(summary: dict, key: str, kind, file: str):
 def _limits(summary: dict, dof: int, file: str) -> tuple[np.ndarray, np.ndarray]:
     """The run's velocity [rad/s] and acceleration [rad/s²] limits from ``summary.json``."""
     limits = _field(summary, "limits", dict, file)
-    out = []
-    for key in ("velocity", "acceleration"):
-        try:
-            values = np.asarray(limits.get(key), dtype=float)
-        except (TypeError, ValueError):
-            values = np.zeros(0)
-        if values.shape != (dof,) or not np.all(values > 0):
-            raise ConfigError(f"{file} is damaged: limits.{key} is not {dof} positive numbers")
-        out.append(values)
-    return out[0], out[1]
+    velocity, acceleration = (_limit(limits, key, dof, file) for key in ("velocity", "acceleration"))
+    assert velocity is not None and acceleration is not None
+    return velocity, acceleration
 
 
 def _jerk_limit(summary: dict, dof: int, file: str) -> np.ndarray | None:
     """The run's jerk limits [rad/s³] from ``summary.json``, or None when it had none."""
-    value = _field(summary, "limits", dict, file).get("jerk")
-    if value is None:
+    return _limit(_field(summary, "limits", dict, file), "jerk", dof, file, optional=True)
+
+
+def _limit(limits: dict, key: str, dof: int, file: str, optional: bool = False) -> np.ndarray | None:
+    """``limits[key]`` as ``dof`` positive numbers (None for an ``optional`` key the run has not)."""
+    if optional and limits.get(key) is None:
         return None
     try:
-        jerk = np.asarray(value, dtype=float)
+        values = np.asarray(limits.get(key), dtype=float)
     except (TypeError, ValueError):
-        jerk = np.zeros(0)
-    if jerk.shape != (dof,) or not np.all(jerk > 0):
-        raise ConfigError(f"{file} is damaged: limits.jerk is not {dof} positive numbers")
-    return jerk
+        values = np.zeros(0)
+    if values.shape != (dof,) or not np.all(values > 0):
+        raise ConfigError(f"{file} is damaged: limits.{key} is not {dof} positive numbers")
+    return values
 
 
 def select_run(run_dir: str, summary: dict, run: int | None) -> tuple[int, bool, str | None]:

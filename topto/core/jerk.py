@@ -15,7 +15,7 @@ it starts and ends at rest with s̈ = 0 and lasts ``T + W``. :class:`AveragedLaw
 exactly at any time (no resampling), so a jerk found within its limit at a fine period holds
 at every coarser one: a finite difference of q̈ over a period is the mean of q⃛ over it.
 
-:func:`limit_jerk` finds the shortest window that brings every joint's jerk
+:func:`jerk_limited` finds the shortest window that brings every joint's jerk
 ``q⃛ = q' s⃛ + 3 q'' ṡ s̈ + q''' ṡ³`` within its limit, measured as finite differences of q̈
 at :data:`CHECK_PERIOD`. Averaging mixes states, so the averaged law is checked against the
 constraint rows (where the plan itself was allowed further, as far as the plan went, at the
@@ -35,7 +35,7 @@ from topto.core.constraints import ConstraintSet
 from topto.core.errors import LearningError
 from topto.core.trajectory import Trajectory, TrajectorySample
 
-__all__ = ["AveragedLaw", "limit_jerk", "jerk_limited", "jerk_of", "jerk_ratio", "jerk_ratios", "jerk_excess",
+__all__ = ["AveragedLaw", "jerk_limited", "jerk_of", "jerk_ratio", "jerk_ratios", "jerk_excess",
            "row_ratios", "by_point", "shortest_window", "end_window", "clip_peaks", "clipped", "verified",
            "CHECK_PERIOD", "JERK_MARGIN", "ROW_PERIOD", "FINAL_PERIOD", "MIN_WINDOW"]
 
@@ -112,6 +112,12 @@ class AveragedLaw(Trajectory):
     def duration(self) -> float:
         """T of the plan + the window [s]."""
         return float(self._times[-1])
+
+    def slowed(self, factor: float) -> "AveragedLaw":
+        """The same law in a time ``factor`` (≥ 1) times slower: its plan's ṡ / factor, the window
+        × factor (row values × 1/factor², jerk × 1/factor³)."""
+        assert self.plan is not None
+        return AveragedLaw.of(_slowed(self.plan, factor), self.window * factor)
 
     def states_at(self, s) -> tuple[np.ndarray, np.ndarray]:
         """``(ṡ, s̈)`` of the averaged law itself where it passes the increasing points ``s``."""
@@ -366,9 +372,7 @@ def verified(law: AveragedLaw, jerk, constraints: ConstraintSet | None = None,
             raise LearningError("the averaged trajectory leaves a row that allows rest only")
         if rows <= 1.0 and jerks <= 1.0:
             return law
-        assert law.plan is not None
-        k = max(np.sqrt(max(rows, 1.0)), max(jerks, 1.0) ** (1.0 / 3.0)) * (1.0 + 1e-9)
-        law = AveragedLaw.of(_slowed(law.plan, k), law.window * k)
+        law = law.slowed(max(np.sqrt(max(rows, 1.0)), max(jerks, 1.0) ** (1.0 / 3.0)) * (1.0 + 1e-9))
     raise LearningError("the averaged trajectory stays over its limits between samples however slow")
 
 
@@ -377,7 +381,7 @@ def _slowed(plan: Trajectory, factor: float) -> Trajectory:
     return Trajectory(plan.path, plan.s, plan.sd / factor)
 
 
-def limit_jerk(plan: Trajectory, jerk, constraints: ConstraintSet | None = None, clip: bool = True) -> AveragedLaw:
+def jerk_limited(plan: Trajectory, jerk, constraints: ConstraintSet | None = None, clip: bool = True) -> AveragedLaw:
     """``plan`` averaged over the shortest window (and slowed as little as needed) that keeps it
     within ``jerk`` and ``constraints``' rows: the law to run.
 
@@ -406,10 +410,6 @@ def limit_jerk(plan: Trajectory, jerk, constraints: ConstraintSet | None = None,
     return verified(best, jerk * (1.0 - JERK_MARGIN / 2), constraints, plan)
 
 
-#: The same function under the name the callers read best.
-jerk_limited = limit_jerk
-
-
 def _whole(plan: Trajectory, jerk: np.ndarray, constraints: ConstraintSet | None) -> AveragedLaw:
     """``plan`` averaged over the shortest window that keeps ``jerk`` (slowed where none does),
     then slowed as a whole while its rows are over."""
@@ -436,9 +436,7 @@ def _rows_kept(law: AveragedLaw, constraints: ConstraintSet | None, plan: Trajec
             raise LearningError("the averaged trajectory leaves a row that allows rest only")
         if excess <= 1.0:
             return law
-        assert law.plan is not None
-        k = np.sqrt(excess) * (1.0 + 1e-6)
-        law = AveragedLaw.of(_slowed(law.plan, k), law.window * k)
+        law = law.slowed(np.sqrt(excess) * (1.0 + 1e-6))
     raise LearningError("the averaged trajectory stays over its constraint rows however slow")
 
 

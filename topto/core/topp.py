@@ -270,13 +270,7 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
         return _averaged_optimal(constraints, path, s, rows, x_cap, np.asarray(jerk, dtype=float), tightenings)
     shrink = np.ones(s.size)
     for _ in range(max(int(tightenings), 1)):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lower, upper = rows.lower / shrink[:, None], rows.upper / shrink[:, None]
-        _, x = _reach(rows.a, rows.b, lower, upper, s, x_cap)
-        if np.any(x[1:-1] <= 0.0):
-            k = int(np.argmax(x[1:-1] <= 0.0)) + 1
-            raise LearningError(f"the constraints leave no motion at s = {s[k]:.4g}")
-        trajectory = Trajectory(path, s, np.sqrt(x))
+        trajectory = _solve_shrunk(rows, s, x_cap, path, shrink)
         if smooth > 0.0:
             trajectory = smoothed(trajectory, smooth)
             between = _excess_by_point(constraints, trajectory, s)
@@ -297,10 +291,11 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
     return trajectory
 
 
-def _solve_shrunk(rows, s, x_cap, path, shrink, moving_shrink) -> Trajectory:
+def _solve_shrunk(rows, s, x_cap, path, shrink, moving_shrink=None) -> Trajectory:
     """The reachability law on ``rows`` with every row's bounds divided by ``shrink`` and, further,
-    those of the rows that bound s̈ (``a ≠ 0``) by ``moving_shrink`` (both ``(N,)``)."""
-    factor = shrink[:, None] * np.where(rows.a != 0.0, moving_shrink[:, None], 1.0)
+    those of the rows that bound s̈ (``a ≠ 0``) by ``moving_shrink`` (both ``(N,)``; None: no further)."""
+    factor = shrink[:, None] if moving_shrink is None else \
+        shrink[:, None] * np.where(rows.a != 0.0, moving_shrink[:, None], 1.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         lower, upper = rows.lower / factor, rows.upper / factor
     _, x = _reach(rows.a, rows.b, lower, upper, s, x_cap)
@@ -317,7 +312,7 @@ def _averaged_optimal(constraints: ConstraintSet, path: Path, s: np.ndarray, row
     rest can have), its s̈ bounds drawn in where its jumps are then too large for it; and with its
     peaks held (:func:`~topto.core.jerk.clipped`) over the window that needs. In each, the bounds
     are drawn in where the average goes over a row (:func:`_drawn_in`)."""
-    plan = _solve_shrunk(rows, s, x_cap, path, np.ones(s.size), np.ones(s.size))
+    plan = _solve_shrunk(rows, s, x_cap, path, np.ones(s.size))
     full = shortest_window(plan, jerk)
     held = clipped(plan, jerk)
     best, failure = None, None
@@ -360,19 +355,11 @@ def _drawn_in(constraints, rows, s, x_cap, path, jerk, window: float, tightening
     if jerk_over.max(initial=0.0) > 1.0:
         law = jerk_limited(plan, jerk)
         rows_over = averaged_excess(constraints, law, s)
-    return _scaled_averaged(law, rows_over.max(initial=0.0))
-
-
-def _scaled_averaged(law: AveragedLaw, excess: float) -> AveragedLaw:
-    """``law`` slowed as a whole by what its rows still exceed (ṡ / k, window × k: the same
-    law in a slower time, its row values × 1/k², its jerk × 1/k³)."""
+    # Slowed as a whole by what its rows still exceed (:meth:`~topto.core.jerk.AveragedLaw.slowed`).
+    excess = rows_over.max(initial=0.0)
     if not np.isfinite(excess):
         raise LearningError("the constraints leave no motion somewhere on the path (a row allows rest only)")
-    if excess <= 1.0:
-        return law
-    assert law.plan is not None
-    k = np.sqrt(excess / (1.0 - 1e-9))
-    return AveragedLaw.of(Trajectory(law.path, law.plan.s, law.plan.sd / k), law.window * k)
+    return law if excess <= 1.0 else law.slowed(np.sqrt(excess / (1.0 - 1e-9)))
 
 
 def averaged_excess(constraints: ConstraintSet, law: AveragedLaw, s: np.ndarray) -> np.ndarray:

@@ -46,7 +46,7 @@ class LearnResult:
             problem's constraints, :func:`~topto.core.topp.time_optimal`): columns [-] and ṡ [1/s];
             None when the grid's time law is the one to run. ``T`` is then the refined one's.
         window: The law is run averaged over this window in time [s] (0: as it is), which keeps
-            it within jerk limits (:func:`~topto.core.jerk.limit_jerk`; a slowing it needed is in
+            it within jerk limits (:func:`~topto.core.jerk.jerk_limited`; a slowing it needed is in
             ``refined_sd``); ``T`` is then the averaged law's.
     """
 
@@ -85,7 +85,7 @@ class LearnResult:
     def jerk_limited(self, problem: PhaseProblem, path, jerk, constraints=None) -> "LearnResult":
         """This result run averaged over the shortest window (and slowed as little as needed) that
         keeps its law within the per-joint ``jerk`` limits [rad/s³] and ``constraints``' rows
-        (:func:`~topto.core.jerk.limit_jerk`); itself when it already is or ``jerk`` is None; its
+        (:func:`~topto.core.jerk.jerk_limited`); itself when it already is or ``jerk`` is None; its
         time counts in ``learn_s``."""
         if self.window > 0.0 or jerk is None:
             return self

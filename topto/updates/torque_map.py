@@ -349,7 +349,7 @@ class TorqueMapUpdate(Update):
         # is allowed there near it again; every margin point sees one of its samples.
         width = max(MISS_WINDOW, _transient_window(own[0], e.s))
         allowed = tuple(_window_extremes(own[0], side, e.s, width)[0] + 1e-3 for side in own[1:])
-        ref = _states_at(clean, e.s)
+        ref = clean.states_at(e.s)
         std = e.fit.predict(e.s, ref[0], ref[1])[1]
         swing = self._transient_margins(e.loop, clean, e.s, e.measured, e.period)
         try:
@@ -409,7 +409,7 @@ class TorqueMapUpdate(Update):
         if lo <= 0.0:
             return None
         plan = law(lo)
-        ref = _states_at(plan, e.s)
+        ref = plan.states_at(e.s)
         std = np.maximum(*(e.fit.predict(e.s, ref[0], sdd)[1] for sdd in _both_sdd(plan, e.s)))
         swing = self._transient_margins(e.loop, plan, e.s, e.measured, e.period)
         constraints = self._rows_at(e, ref[0], std, swing)
@@ -468,7 +468,7 @@ class TorqueMapUpdate(Update):
             # Margins at the states the plan itself reaches: σ and the predicted transient there,
             # never less than before, until the plan's own are inside the margins it was solved
             # with (the margins only grow).
-            ref = _states_at(reference, s)
+            ref = reference.states_at(s)
             here = fit.predict(s, ref[0], ref[1])[1]
             # The first solve has no plan of its own yet (the newest run's transients are not
             # the next plan's); its transients come in from the second.
@@ -751,7 +751,3 @@ def _plan_of(law: Trajectory) -> Trajectory:
     """The plan an averaged law averages, or ``law`` itself."""
     return law.plan if isinstance(law, AveragedLaw) and law.plan is not None else law
 
-
-def _states_at(trajectory: Trajectory, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(ṡ, s̈)`` of ``trajectory`` at the path points ``s`` (:meth:`~topto.core.trajectory.Trajectory.states_at`)."""
-    return trajectory.states_at(s)
