@@ -36,6 +36,10 @@ class PhaseProblem:
         constraints: The constraint rows of the problem (None: not known), for a continuous solve on
             them (:mod:`topto.core.topp`); the action ranges were built from them, except after
             :meth:`with_rows`, which keeps the table it had.
+        boundary: ``(ṡ at s = 0, ṡ at s = 1)`` [1/s] of the time law (``--start-velocity``,
+            ``--end-velocity``); ``(0, 0)``: from rest to rest. The grid's paths always run from
+            rest to rest: a moving boundary is solved continuously on :attr:`constraints`
+            (:meth:`~topto.learners.base.LearnResult.refined`).
     """
 
     grid: PhaseGrid
@@ -43,6 +47,7 @@ class PhaseProblem:
     feasible: np.ndarray
     marked: np.ndarray
     constraints: ConstraintSet | None = None
+    boundary: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self):
         shape = self.grid.shape
@@ -50,22 +55,31 @@ class PhaseProblem:
         object.__setattr__(self, "marked", frozen_array(self.marked, "marked", shape=shape, dtype=bool))
         if self.actions.lo.shape != (shape[0] - 1, shape[1]):
             raise ValueError("action table does not match the grid")
+        start, end = (float(v) for v in self.boundary)
+        if not (start >= 0.0 and end >= 0.0 and np.isfinite(start) and np.isfinite(end)):
+            raise ValueError(f"boundary velocities must be finite and >= 0, got {self.boundary}")
+        object.__setattr__(self, "boundary", (start, end))
+
+    @property
+    def moving_ends(self) -> bool:
+        """The time law starts or ends moving (a boundary velocity > 0)."""
+        return self.boundary != (0.0, 0.0)
 
     def with_marked(self, marked: np.ndarray) -> "PhaseProblem":
         """The same problem with further states marked infeasible (paper step 2)."""
         marked = np.asarray(marked, dtype=bool) | self.marked
-        return PhaseProblem(self.grid, self.actions, self.feasible & ~marked, marked, self.constraints)
+        return PhaseProblem(self.grid, self.actions, self.feasible & ~marked, marked, self.constraints, self.boundary)
 
     def with_constraints(self, constraints: ConstraintSet | None) -> "PhaseProblem":
         """The same grid and marks with new constraint rows (None: this problem), :func:`problem_on`."""
-        return self if constraints is None else problem_on(constraints, self.grid, self.marked)
+        return self if constraints is None else problem_on(constraints, self.grid, self.marked, self.boundary)
 
     def with_rows(self, constraints: ConstraintSet | None) -> "PhaseProblem":
         """The same grid, marks and action table with new constraint rows, for a continuous solve on
         them (:func:`~topto.core.topp.time_optimal`): no grid learner runs on this problem, so the
         table (seconds to build on the paper's grids) is not rebuilt."""
         return self if constraints is None else PhaseProblem(self.grid, self.actions, self.feasible, self.marked,
-                                                             constraints)
+                                                             constraints, self.boundary)
 
     @property
     def action_count(self) -> int:
@@ -116,10 +130,11 @@ def check_grid_fits(n: int, m: int, extra_bytes: int = 0, what: str = "its state
 
 
 def build_problem(constraints: ConstraintSet, n: int, m: int,
-                  marked: np.ndarray | None = None) -> PhaseProblem:
+                  marked: np.ndarray | None = None, boundary=(0.0, 0.0)) -> PhaseProblem:
     """Discretise the phase plane of ``constraints`` into an ``n × m`` grid.
 
-    The ṡ axis spans 0 to the maximum of the MVC over the columns (paper Sec. III-B).
+    The ṡ axis spans 0 to the maximum of the MVC over the columns (paper Sec. III-B);
+    ``boundary``: :attr:`PhaseProblem.boundary`.
     """
     check_grid_fits(n, m)
     s = np.linspace(0.0, 1.0, n)
@@ -127,10 +142,11 @@ def build_problem(constraints: ConstraintSet, n: int, m: int,
     finite = mvc[np.isfinite(mvc)]
     if finite.size == 0 or finite.max() <= 0:
         raise ConfigError("the constraints bound no pseudo-velocity: the MVC is infinite or zero everywhere")
-    return problem_on(constraints, PhaseGrid(s, np.linspace(0.0, float(finite.max()), m)), marked)
+    return problem_on(constraints, PhaseGrid(s, np.linspace(0.0, float(finite.max()), m)), marked, boundary)
 
 
-def problem_on(constraints: ConstraintSet, grid: PhaseGrid, marked: np.ndarray | None = None) -> PhaseProblem:
+def problem_on(constraints: ConstraintSet, grid: PhaseGrid, marked: np.ndarray | None = None,
+               boundary=(0.0, 0.0)) -> PhaseProblem:
     """``constraints`` discretised on a given ``grid`` (step 2: new rows on the grid of step 1,
     so that marks, learner states and trajectories keep their meaning)."""
     mvc = constraints.mvc(grid.s)
@@ -139,7 +155,7 @@ def problem_on(constraints: ConstraintSet, grid: PhaseGrid, marked: np.ndarray |
     feasible[-1, 1:] = False                   # only (N−1, 0) in the last column
     feasible[0, 0] = feasible[-1, 0] = True
     marked = np.zeros(grid.shape, bool) if marked is None else np.asarray(marked, bool)
-    problem = PhaseProblem(grid, actions, feasible & ~marked, marked, constraints)
+    problem = PhaseProblem(grid, actions, feasible & ~marked, marked, constraints, boundary)
     # The Q table is ragged: one float per in-range action.
     check_grid_fits(*grid.shape, 8 * problem.action_count, what="its state tables and Q table")
     return problem

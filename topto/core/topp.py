@@ -35,7 +35,7 @@ import weakref
 import numpy as np
 
 from topto.core.constraints import MAX_FRACTIONS, ConstraintSet, KinematicConstraints
-from topto.core.errors import LearningError
+from topto.core.errors import InfeasiblePath, LearningError
 from topto.core.jerk import (
     JERK_MARGIN,
     ROW_PERIOD,
@@ -73,6 +73,8 @@ CALM_DOUBLINGS = 2
 COLUMN_PERIOD = 2.5e-4
 #: Segments each side of one a smoothed law goes over whose bounds are drawn in with it.
 SMOOTH_REACH = 10
+#: Solves with every bound drawn in that replace the final slowing of a law with moving ends.
+EXTRA_SOLVES = 4
 
 
 
@@ -101,11 +103,12 @@ def _u_range(a0, b0, l0, h0, a1, b1, l1, h1, x, d2, x_next_max):
 
 
 @njit(cache=True)
-def _reach(a, b, lower, upper, s, x_cap):
-    """Backward reachable upper bound ``X`` and the forward greedy ``x`` (both shape ``(N,)``)."""
+def _reach(a, b, lower, upper, s, x_cap, x_start, x_end):
+    """Backward reachable upper bound ``X`` towards ``ṡ² ≤ x_end`` at the end, and the forward greedy
+    ``x`` from ``x_start`` (both shape ``(N,)``; ``x[-1]`` may fall short of ``x_end``)."""
     n = s.size
     top = np.empty(n)
-    top[n - 1] = 0.0
+    top[n - 1] = x_end
     for k in range(n - 2, -1, -1):
         d2 = 2.0 * (s[k + 1] - s[k])
         lo_x, hi_x = 0.0, x_cap[k]
@@ -126,14 +129,15 @@ def _reach(a, b, lower, upper, s, x_cap):
                 break
         top[k] = lo_x
     x = np.empty(n)
-    x[0] = 0.0
+    x[0] = x_start
     for k in range(n - 1):
         d2 = 2.0 * (s[k + 1] - s[k])
         ul, uh = _u_range(a[k], b[k], lower[k], upper[k], a[k + 1], b[k + 1], lower[k + 1], upper[k + 1],
                           x[k], d2, top[k + 1])
         u = uh if ul <= uh else max(ul, -x[k] / d2)
         x[k + 1] = min(max(x[k] + d2 * u, 0.0), top[k + 1])
-    x[n - 1] = 0.0
+    if x_end == 0.0:
+        x[n - 1] = 0.0
     return top, x
 
 
@@ -246,8 +250,9 @@ def _segment_excess(constraints, trajectory: Trajectory, segments: np.ndarray, f
 
 
 def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, smooth: float = 0.0,
-                 tightenings: int = TIGHTENINGS, jerk=None) -> Trajectory:
-    """The time-optimal time law of ``path`` under ``constraints``, from rest to rest.
+                 tightenings: int = TIGHTENINGS, jerk=None, boundary=(0.0, 0.0)) -> Trajectory:
+    """The time-optimal time law of ``path`` under ``constraints``, from rest to rest or between
+    the ``boundary`` velocities.
 
     Args:
         constraints: Rows linear in (s̈, ṡ²) at any s.
@@ -259,10 +264,22 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
         jerk: Per-joint jerk limits [rad/s³] (None: none): the law is averaged over the shortest
             window that keeps them (:class:`~topto.core.jerk.AveragedLaw`, replacing ``smooth``),
             the bounds drawn in where the average goes over a row, as with ``smooth``.
+        boundary: ``(ṡ at s = 0, ṡ at s = 1)`` [1/s], ≥ 0: a law that starts or ends moving (a move
+            handed over at speed). An average over a window (``smooth``, ``jerk``) starts and ends
+            at rest, so neither is taken with a moving boundary.
 
     Raises:
         LearningError: the rows leave no motion somewhere on the path.
+        InfeasiblePath: the rows cannot keep the start velocity or reach the end one.
+        ValueError: a moving boundary with ``smooth`` or ``jerk``, or a boundary velocity < 0.
     """
+    start, end = (float(v) for v in boundary)
+    if not (start >= 0.0 and end >= 0.0 and np.isfinite(start) and np.isfinite(end)):
+        raise ValueError(f"boundary velocities must be finite and >= 0, got {start:g} and {end:g}")
+    moving = start > 0.0 or end > 0.0
+    if moving and (smooth > 0.0 or jerk is not None):
+        raise ValueError("a law averaged in time (smoothing, jerk limits) starts and ends at rest: it takes no "
+                         "start or end velocity")
     s = np.linspace(0.0, 1.0, int(points))
     rows = constraints.rows(s)
     x_cap = np.minimum(constraints.mvc(s) ** 2, X_CAP)
@@ -270,7 +287,7 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
         return _averaged_optimal(constraints, path, s, rows, x_cap, np.asarray(jerk, dtype=float), tightenings)
     shrink = np.ones(s.size)
     for _ in range(max(int(tightenings), 1)):
-        trajectory = _solve_shrunk(rows, s, x_cap, path, shrink)
+        trajectory = _solve_shrunk(rows, s, x_cap, path, shrink, boundary=(start, end))
         if smooth > 0.0:
             trajectory = smoothed(trajectory, smooth)
             between = _excess_by_point(constraints, trajectory, s)
@@ -284,6 +301,18 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
     excess = max(row_excess(constraints, trajectory), dense.max(initial=0.0))
     if not np.isfinite(excess):
         raise LearningError("the constraints leave no motion somewhere on the path (a row allows rest only)")
+    if excess > 1.0 and moving:
+        # Slowing the law as a whole would change its boundary velocities: its bounds are drawn
+        # in everywhere by what is left over and it is solved again, which keeps them.
+        for _ in range(EXTRA_SOLVES):
+            shrink *= excess * (1.0 + 1e-6)
+            trajectory = _solve_shrunk(rows, s, x_cap, path, shrink, boundary=(start, end))
+            excess = max(row_excess(constraints, trajectory),
+                         kinematic_excess(constraints, trajectory).max(initial=0.0))
+            if excess <= 1.0:
+                return trajectory
+        raise LearningError(f"the law between the boundary velocities {start:g} and {end:g} /s is still "
+                            f"{excess:.6g} × a row after {EXTRA_SOLVES} more solves")
     if excess > 1.0:
         # Slowing by k scales s̈ and ṡ² by k²: every row value moves towards 0, which each row allows.
         scale = (1.0 - 1e-9) / excess
@@ -291,17 +320,34 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
     return trajectory
 
 
-def _solve_shrunk(rows, s, x_cap, path, shrink, moving_shrink=None) -> Trajectory:
+def _solve_shrunk(rows, s, x_cap, path, shrink, moving_shrink=None, boundary=(0.0, 0.0)) -> Trajectory:
     """The reachability law on ``rows`` with every row's bounds divided by ``shrink`` and, further,
-    those of the rows that bound s̈ (``a ≠ 0``) by ``moving_shrink`` (both ``(N,)``; None: no further)."""
+    those of the rows that bound s̈ (``a ≠ 0``) by ``moving_shrink`` (both ``(N,)``; None: no further),
+    from ṡ = ``boundary[0]`` at s = 0 to ``boundary[1]`` at s = 1 [1/s].
+
+    Raises:
+        InfeasiblePath: the rows cannot keep the start velocity or cannot reach the end one.
+    """
     factor = shrink[:, None] if moving_shrink is None else \
         shrink[:, None] * np.where(rows.a != 0.0, moving_shrink[:, None], 1.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         lower, upper = rows.lower / factor, rows.upper / factor
-    _, x = _reach(rows.a, rows.b, lower, upper, s, x_cap)
+    start, end = (float(v) for v in boundary)
+    if end ** 2 > x_cap[-1]:
+        raise InfeasiblePath(f"the end velocity {end:g} /s is more than the limits allow at s = 1 on this path "
+                             f"(at most {np.sqrt(x_cap[-1]):.4g} /s)")
+    top, x = _reach(rows.a, rows.b, lower, upper, s, x_cap, start ** 2, end ** 2)
+    if start ** 2 > top[0]:
+        # From a speed above the backward pass's bound no admissible s̈ keeps the path within the rows.
+        raise InfeasiblePath(f"the start velocity {start:g} /s is more than the limits allow at s = 0 on this path "
+                             f"(at most {np.sqrt(max(top[0], 0.0)):.4g} /s, reaching the end velocity {end:g} /s)")
+    if end > 0.0 and x[-1] < end ** 2 * (1.0 - 1e-9):
+        raise InfeasiblePath(f"the end velocity {end:g} /s cannot be reached within the limits (at most "
+                             f"{np.sqrt(max(x[-1], 0.0)):.4g} /s at s = 1 from the start velocity {start:g} /s)")
     if np.any(x[1:-1] <= 0.0):
         k = int(np.argmax(x[1:-1] <= 0.0)) + 1
         raise LearningError(f"the constraints leave no motion at s = {s[k]:.4g}")
+    x[-1] = end ** 2
     return Trajectory(path, s, np.sqrt(x))
 
 

@@ -67,8 +67,10 @@ class Trajectory:
     Attributes:
         path: The path q(s).
         s: Grid columns, shape ``(N,)``, from 0 to 1 [-].
-        sd: Pseudo-velocity at each column, shape ``(N,)`` [1/s]; ``sd[0] = sd[-1] = 0``
-            and every interior value > 0.
+        sd: Pseudo-velocity at each column, shape ``(N,)`` [1/s]; every interior value > 0.
+            ``sd[0]`` and ``sd[-1]`` are the boundary velocities, 0 (at rest) unless the law
+            starts or ends moving (``--start-velocity``, ``--end-velocity``: a move of a program
+            handed over at speed).
     """
 
     path: Path
@@ -80,12 +82,18 @@ class Trajectory:
         sd = frozen_array(self.sd, "sd", shape=s.shape)
         if s.size < 2 or s[0] != 0.0 or not np.isclose(s[-1], 1.0) or np.any(np.diff(s) <= 0):
             raise ValueError("trajectory s must increase from 0 to 1")
-        if sd[0] != 0.0 or sd[-1] != 0.0:
-            raise ValueError("a trajectory starts and ends at rest (sd[0] = sd[-1] = 0)")
+        if not (np.isfinite(sd[0]) and np.isfinite(sd[-1]) and sd[0] >= 0.0 and sd[-1] >= 0.0):
+            raise ValueError("a trajectory's boundary velocities sd[0] and sd[-1] must be finite and >= 0")
         if np.any(sd[1:-1] <= 0):
             raise ValueError("a trajectory must move: sd > 0 between its ends")
         object.__setattr__(self, "s", s)
         object.__setattr__(self, "sd", sd)
+
+    @property
+    def moving_ends(self) -> bool:
+        """The law starts or ends moving (``sd[0]`` or ``sd[-1]`` > 0): a plant must be able to
+        start a run at speed and hand one over at speed (:attr:`~topto.plants.base.Plant.moving_ends`)."""
+        return bool(self.sd[0] > 0.0 or self.sd[-1] > 0.0)
 
     @property
     def segment_sdd(self) -> np.ndarray:
@@ -118,7 +126,8 @@ class Trajectory:
     def sample(self, dt: float = 1e-3) -> TrajectorySample:
         """Sample at ``t = 0, dt, 2 dt, …`` up to the first sample at or after T.
 
-        Samples after T hold the end of the path at rest, as a controller would.
+        Samples after T hold the end of the path, at rest (at ``sd[-1]``, s̈ = 0, for a law that
+        ends moving: the state it hands over).
 
         Args:
             dt: Control period [s], > 0.
@@ -139,7 +148,8 @@ class Trajectory:
         return np.clip(np.searchsorted(knots, t, side="right") - 1, 0, self.s.size - 2)
 
     def at(self, t) -> TrajectorySample:
-        """The trajectory at the increasing times ``t`` [s] (any spacing; after T: at rest at the end)."""
+        """The trajectory at the increasing times ``t`` [s] (any spacing; after T: at the end, at rest or
+        at its end velocity ``sd[-1]``)."""
         t = np.asarray(t, dtype=float)
         knots = self.knot_times
         total = knots[-1]
@@ -153,7 +163,7 @@ class Trajectory:
         s = self.s[seg] + sd0 * tau + 0.5 * sdd_seg * tau ** 2
         after = t >= total
         s = np.where(after, 1.0, np.clip(s, 0.0, 1.0))
-        sd = np.where(after, 0.0, np.maximum(sd, 0.0))
+        sd = np.where(after, self.sd[-1], np.maximum(sd, 0.0))
         sdd = np.where(after, 0.0, sdd_seg)
         q, dq, ddq = self.path.derivatives(s)
         return TrajectorySample(

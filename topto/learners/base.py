@@ -109,7 +109,7 @@ class LearnResult:
         t0 = time.perf_counter()
         # A constraint set may plan its own time law on its rows (an update's smoothed plan).
         own = getattr(problem.constraints, "time_law", None)
-        law = own(path) if callable(own) else time_optimal(problem.constraints, path)
+        law = own(path) if callable(own) else time_optimal(problem.constraints, path, boundary=problem.boundary)
         # An averaged law (jerk limits) is kept as its plan and window: exactly the law to run.
         window = law.window if isinstance(law, AveragedLaw) else 0.0
         law_s, law_sd = (law.plan.s, law.plan.sd) if isinstance(law, AveragedLaw) and law.plan else (law.s, law.sd)
