@@ -60,6 +60,9 @@ class FakeBrokenPlant(SimulatedPlant):
             t, q, tau = t[pick], q[pick], tau[pick]
         elif self.flaw == "off-path":
             q = q + 0.2
+        elif self.flaw == "starts-at-rest" and trajectory.moving_ends:
+            q = q.copy()
+            q[1] = q[0]                 # the arm still stood at the first sample after the start
         return Measurement(t=t, q=q, tau=tau, info={"bad": object()} if self.flaw == "info" else {})
 
     def describe(self):
@@ -81,6 +84,7 @@ class FakeBrokenPlant(SimulatedPlant):
     ("describe", "describe"),
     ("info", "measurement.info is JSON-ready"),
     ("save_model", "save_model"),
+    ("starts-at-rest", "starts the arm at the trajectory's first velocity"),
 ])
 def test_check_plant_names_the_broken_rule(robot, flaw, rule):
     trajectory = demo_trajectory(robot)

@@ -37,6 +37,11 @@ class Plant(abc.ABC):
     control_period: float = 1e-3
     #: A simulated plant realises a mismatch profile (``--mismatch``); others refuse one.
     takes_mismatch: ClassVar[bool] = False
+    #: The plant can run a trajectory that starts or ends moving (``--start-velocity``,
+    #: ``--end-velocity``): it starts the arm in the trajectory's first state, velocity included,
+    #: and stops measuring at its end. A simulator can; an arm that is at rest before and after
+    #: every run cannot, and the safety gate refuses it such a trajectory.
+    moving_ends: ClassVar[bool] = False
 
     @classmethod
     def from_context(cls, context: PlantContext, **options) -> "Plant":
@@ -110,6 +115,7 @@ class SimulatedPlant(Plant):
     """
 
     takes_mismatch = True
+    moving_ends = True
     seed: int = 0
     dof: int = 0
     #: Set by each subclass: the robot it simulates and the mismatch realised for it.

@@ -126,9 +126,11 @@ class MujocoPlant(ServoPlant):
             tau[k] = d.qfrc_inverse[self._index]
         return tau + self.perturbation.coulomb * np.sign(ref.qd)
 
-    def _reset(self, q0) -> None:
+    def _reset(self, q0, qd0=None) -> None:
         self._mj.mj_resetData(self.model, self.data)
         self.data.qpos[self._index] = q0
+        if qd0 is not None:
+            self.data.qvel[self._index] = qd0
         self._mj.mj_forward(self.model, self.data)
 
     def _state(self):

@@ -170,9 +170,10 @@ class PybulletPlant(ServoPlant):
         tau = np.array([self._bias(ref.q[k], ref.qd[k], ref.qdd[k]) for k in range(ref.t.size)])
         return tau + self._armature * ref.qdd + self.perturbation.friction(ref.qd)
 
-    def _reset(self, q0) -> None:
-        for joint, value in zip(self._joints, q0, strict=False):
-            self._client.resetJointState(self._body, joint, float(value), 0.0)
+    def _reset(self, q0, qd0=None) -> None:
+        qd0 = np.zeros(len(self._joints)) if qd0 is None else qd0
+        for joint, value, speed in zip(self._joints, q0, qd0, strict=False):
+            self._client.resetJointState(self._body, joint, float(value), float(speed))
 
     def _state(self):
         states = self._client.getJointStates(self._body, self._joints)

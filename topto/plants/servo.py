@@ -110,8 +110,8 @@ class ServoPlant(SimulatedPlant):
         """The plant's exact torques along ``ref`` (a sampled trajectory), shape ``(K, dof)`` [N·m]."""
 
     @abc.abstractmethod
-    def _reset(self, q0: np.ndarray) -> None:
-        """Put the simulated arm at rest at ``q0`` [rad]."""
+    def _reset(self, q0: np.ndarray, qd0: np.ndarray | None = None) -> None:
+        """Put the simulated arm at ``q0`` [rad], at rest or (``qd0``) moving at ``qd0`` [rad/s]."""
 
     @abc.abstractmethod
     def _state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -178,7 +178,7 @@ class ServoPlant(SimulatedPlant):
         # interpolates its setpoints); it is sampled at the control period.
         fine = trajectory.at(np.arange(ref.t.size * self.substeps) * h)
         ff = inverse_dynamics(self.robot.model, self.robot.data, fine.q, fine.qd, fine.qdd)
-        self.start_servo(ref.q[0])
+        self.start_servo(ref.q[0], ref.qd[0])
         tau = np.empty_like(ref.q)
         measured_q = np.empty_like(ref.q)
         for i in range(fine.t.size):
@@ -195,9 +195,10 @@ class ServoPlant(SimulatedPlant):
         return tau, measured_q
 
     # Step by step (what a drive simulator runs) -------------------------------------
-    def start_servo(self, q0) -> None:
+    def start_servo(self, q0, qd0=None) -> None:
         """Put the arm at rest at ``q0`` [rad], gains for ``q0``, and hold it there for ``settle_s``
-        with gravity-only feedforward."""
+        with gravity-only feedforward; then, for a trajectory that starts moving, set it moving at
+        ``qd0`` [rad/s] where it settled (the state a move before it hands over)."""
         q0 = np.asarray(q0, dtype=float)
         self._kp, self._kd = self.gains(q0)
         zero = np.zeros_like(q0)
@@ -206,6 +207,8 @@ class ServoPlant(SimulatedPlant):
         for _ in range(int(round(self.settle_s / self.timestep))):
             q, qd = self._state()
             self._step(hold + self._kp * (q0 - q) - self._kd * qd)
+        if qd0 is not None and np.any(np.asarray(qd0) != 0.0):
+            self._reset(self._state()[0], np.asarray(qd0, dtype=float))
 
     def servo_position(self) -> np.ndarray:
         """The simulated arm's joint positions now [rad]."""

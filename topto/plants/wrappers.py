@@ -20,7 +20,7 @@ import numpy as np
 
 from topto.core.errors import DriveFault, PlantError
 from topto.core.measurement import Measurement
-from topto.core.safety import check_before_execution, check_sample_count
+from topto.core.safety import SafetyError, check_before_execution, check_sample_count
 from topto.core.trajectory import Trajectory
 from topto.plants.base import Plant
 from topto.plants.context import PlantContext
@@ -38,6 +38,7 @@ class PlantWrapper(Plant):
         self.inner = inner
         self.name = inner.name
         self.takes_mismatch = inner.takes_mismatch
+        self.moving_ends = inner.moving_ends
 
     @property
     def control_period(self) -> float:       # type: ignore[override]
@@ -97,6 +98,11 @@ class SafetyGate(PlantWrapper):
     def check(self, trajectory: Trajectory) -> None:
         """Raise SafetyError if ``trajectory`` must not be sent (or ConfigError if it is absurdly long)."""
         ctx = self.context
+        if trajectory.moving_ends and not self.inner.moving_ends:
+            # The arm is at rest before the run: a reference that starts at speed is a step in q̇.
+            raise SafetyError(f"not sent to the plant: the trajectory starts at ṡ = {trajectory.sd[0]:g} /s and "
+                              f"ends at {trajectory.sd[-1]:g} /s, but plant '{self.name}' runs every trajectory "
+                              f"from rest to rest")
         check_sample_count(trajectory, ctx.robot.dof, self.period)
         limits = {"velocity": ctx.velocity_limit, "acceleration": ctx.acceleration_limit, "jerk": ctx.jerk_limit}
         check_before_execution(trajectory.sample(self.period), ctx.robot, limits)

@@ -62,6 +62,25 @@ def small_problem(n: int = 80, m: int = 100):
     return build_problem(constraints, n, m), path
 
 
+def _check_moving_start(plant, trajectory, period: float, gap, tracking_tolerance: float) -> None:
+    """``trajectory`` started and ended at the speed of its second and second-to-last columns: the
+    plant's measured velocity over its first period is the reference's (within a quarter of it;
+    an arm started at rest covers about half the first period's distance)."""
+    from topto.core.trajectory import Trajectory
+
+    sd = np.asarray(trajectory.sd, float).copy()
+    sd[0], sd[-1] = sd[1], sd[-2]
+    moving = Trajectory(trajectory.path, trajectory.s, sd)
+    measured = plant.execute(moving)
+    _check_measurement(measured, moving, period, gap, tracking_tolerance)
+    reference = moving.at(measured.t[:2])
+    wanted = (reference.q[1] - reference.q[0]) / (measured.t[1] - measured.t[0])
+    got = (measured.q[1] - measured.q[0]) / (measured.t[1] - measured.t[0])
+    worst = float(np.max(np.abs(got - wanted) - 0.25 * np.abs(wanted)))
+    _require(worst <= 1e-3, "a plant with moving_ends starts the arm at the trajectory's first velocity "
+                            f"(measured over the first period, off by up to {worst + 1e-3:.3g} rad/s beyond a quarter)")
+
+
 def demo_trajectory(robot, *, amplitude: float = 0.05, speed: float = 0.3):
     """A short, safe, grid-optimal trajectory for ``robot`` (a :class:`~topto.robots.robot.Robot`).
 
@@ -112,6 +131,8 @@ def check_plant(plant, trajectory=None, *, factory=None, robot=None, tracking_to
     ``save_model`` returns files that exist; the same seed repeats the same
     measurement; a trajectory with the wrong number of joints is refused with a
     ToptoError; ``close()`` may be called twice, and a closed plant refuses to run.
+    A plant that declares ``moving_ends`` runs the trajectory started and ended at speed
+    with the arm moving at the reference's velocity from its first sample.
     """
     robot = robot if robot is not None else getattr(plant, "robot", None)
     if trajectory is None:
@@ -140,6 +161,8 @@ def check_plant(plant, trajectory=None, *, factory=None, robot=None, tracking_to
             _require(isinstance(files, list) and all(os.path.isfile(f) for f in files),
                      "plant.save_model(dir) returns a list of files it wrote")
         _check_wrong_dof_refused(plant, trajectory)
+        if getattr(plant, "moving_ends", False):
+            _check_moving_start(plant, trajectory, period, gap, tracking_tolerance)
         if factory is not None:
             with factory() as a, factory() as b:
                 ma, mb = a.execute(trajectory), b.execute(trajectory)
