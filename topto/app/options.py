@@ -162,6 +162,13 @@ class PlanConfig:
                                       shown="none",
                                       help="Joint jerk limits, comma-separated: every trajectory run is kept within "
                                            "them at every control sample.")
+    start_velocity: float = option(0.0, kind="number", lo=0.0, hi=1e6, unit="1/s", label="start velocity",
+                                   shown="0: at rest",
+                                   help="Path velocity ṡ at s = 0 (s runs over [0, 1]): the trajectory starts moving, "
+                                        "as a move handed over at speed by the one before it.")
+    end_velocity: float = option(0.0, kind="number", lo=0.0, hi=1e6, unit="1/s", label="end velocity",
+                                 shown="0: at rest",
+                                 help="Path velocity ṡ at s = 1: the trajectory ends moving, handed over at speed.")
     control_period: float = option(1e-3, kind="number", lo=MIN_CONTROL_PERIOD, hi=MAX_CONTROL_PERIOD, unit="s",
                                    label="control period", help="Control period.")
     learner_options: dict = option({}, kind="table", flag="--learner-opt",
@@ -370,6 +377,14 @@ def check_config(config: PlanConfig) -> None:
     unknown = [str(b) for b in config.baselines if b not in BASELINES]
     if unknown:
         raise ConfigError(f"unknown baseline {', '.join(unknown)} (known: {', '.join(BASELINES)})")
+    if config.start_velocity > 0.0 or config.end_velocity > 0.0:
+        # What a law with moving ends cannot be: each is planned from rest to rest.
+        given = "--start-velocity/--end-velocity"
+        if config.jerk is not None:
+            raise ConfigError(f"{given} with --jerk-limit: a jerk-limited law starts and ends at rest; to chain "
+                              f"moves within jerk limits plan them as one program (--path FOLDER)")
+        if config.baselines:
+            raise ConfigError(f"{given} with --baseline: the baselines plan from rest to rest; drop --baseline")
 
 
 # The command line -------------------------------------------------------------------------

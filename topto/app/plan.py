@@ -104,12 +104,12 @@ def plan(config: PlanConfig, *, registry=None, progress: Callable[[int, int], No
         warm_s = time.perf_counter() - t_warm
         grid = config.grid or tuple(path.default_grid)
         say(f"discretising the phase plane ({grid[0]}x{grid[1]})")
-        problem = build_problem(constraints, *grid)
+        problem = build_problem(constraints, *grid, boundary=(config.start_velocity, config.end_velocity))
         learner = learner_for(checked, config)
         # An update plans to the limit a run is judged against: --torque-margin below the torque limit.
         judged = np.asarray(limits["torque"], dtype=float) * (1.0 - config.torque_margin)
         checked.update.prepare(UpdateContext(robot, path, limits["velocity"], limits["acceleration"], judged,
-                                             limits.get("jerk")))
+                                             limits.get("jerk"), problem.boundary))
         digest = fingerprint(problem, robot, path.derivatives(problem.grid.s)[0], limits)
         if not resume or not os.path.isfile(os.path.join(out, PLAN_FILE)):
             write_json(os.path.join(out, PLAN_FILE), record)     # what --resume will run again

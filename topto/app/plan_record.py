@@ -165,6 +165,7 @@ def summary_header(config: PlanConfig, robot, path_name: str, path_file: str | N
         "constraints": config.constraints,
         "grid": [problem.grid.n, problem.grid.m],
         "sd_max": float(problem.grid.sd[-1]),
+        "boundary_velocity": list(problem.boundary),
         "seed": config.seed,
         "control_period": config.control_period,
         "numba_warmup_s": warm_s,

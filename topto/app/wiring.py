@@ -89,6 +89,15 @@ def preflight(config: PlanConfig, registry=None) -> Checked:
         raise ConfigError(f"plant '{config.plant}' takes no mismatch profile (it is not simulated)")
     if takes_mismatch:
         checked.profile = load_profile(DEFAULT_MISMATCH if config.mismatch is None else config.mismatch)
+    if config.start_velocity > 0.0 or config.end_velocity > 0.0:
+        given = "--start-velocity/--end-velocity"
+        if not checked.update.continuous:
+            raise ConfigError(f"{given} with update '{config.update}': it learns on the grid, whose paths run from "
+                              f"rest to rest; use --update torque-map")
+        if not (_is(plant, Plant) and plant.moving_ends):
+            raise ConfigError(f"{given}: plant '{config.plant}' runs every trajectory from rest to rest (a real "
+                              f"arm is at rest before and after a run); use a simulated plant (mujoco, pybullet, "
+                              f"pinocchio), or plan the moves as one program (--path FOLDER)")
     learner = factories["learner"][1]
     if config.episodes is not None and _is(learner, Learner) and not learner.episode_cap:
         raise ConfigError(f"learner '{config.learner}' has no episode cap: drop --episodes")

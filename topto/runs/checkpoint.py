@@ -79,6 +79,8 @@ def fingerprint(problem, robot, path_q: np.ndarray, limits: dict) -> str:
         a = np.ascontiguousarray(array)
         h.update(str((a.dtype.str, a.shape)).encode())
         h.update(a.tobytes())
+    if problem.moving_ends:         # (a rest-to-rest problem's digest is what it always was)
+        h.update(np.asarray(problem.boundary, dtype=float).tobytes())
     return h.hexdigest()
 
 

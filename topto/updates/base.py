@@ -111,6 +111,8 @@ class UpdateContext:
         torque: Per-joint torque a run is judged against [N·m]: the limit less ``--torque-margin``.
         jerk: Per-joint jerk limits [rad/s³] every run is kept within (None: none); an update that
             plans its own time laws plans them within (:func:`~topto.core.jerk.jerk_limited`).
+        boundary: ṡ at s = 0 and s = 1 [1/s] every time law has (``--start-velocity``,
+            ``--end-velocity``; :attr:`~topto.core.problem.PhaseProblem.boundary`).
     """
 
     robot: Robot
@@ -119,6 +121,7 @@ class UpdateContext:
     acceleration: np.ndarray
     torque: np.ndarray
     jerk: np.ndarray | None = None
+    boundary: tuple[float, float] = (0.0, 0.0)
 
 
 class Update(abc.ABC):

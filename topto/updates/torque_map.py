@@ -108,12 +108,13 @@ class TorqueMapConstraints(KinematicConstraints):
         smooth: Window the time law on these rows is averaged over [s] (:meth:`time_law`).
         jerk: Per-joint jerk limits [rad/s³] the time law keeps (None: none); they set its
             averaging window instead of ``smooth`` (:func:`_solved`).
+        boundary: ṡ at s = 0 and s = 1 [1/s] of the time law on these rows (:attr:`UpdateContext.boundary`).
     """
 
     name = "torque-map"
 
     def __init__(self, path, velocity, acceleration, *, torque, torque_map: TorqueMap, reference,
-                 margin_up, margin_down, smooth: float = 0.0, jerk=None):
+                 margin_up, margin_down, smooth: float = 0.0, jerk=None, boundary=(0.0, 0.0)):
         super().__init__(path, velocity, acceleration)
         self.torque = np.asarray(torque, dtype=float)
         self.map = torque_map
@@ -123,6 +124,7 @@ class TorqueMapConstraints(KinematicConstraints):
         self.plan: Trajectory | None = None
         self.smooth = float(smooth)
         self.jerk = None if jerk is None else np.asarray(jerk, dtype=float)
+        self.boundary = (float(boundary[0]), float(boundary[1]))
 
     def time_law(self, path) -> Trajectory:
         """The time law to run on these rows: the update's plan, or the continuous solve smoothed."""
@@ -301,7 +303,9 @@ class TorqueMapUpdate(Update):
         # Each window the plan may be averaged over, the fastest plan kept: smoothing costs about
         # its window in T, and pays only where the transients it removes were the margin.
         # With jerk limits every plan is averaged over the window they need instead.
-        windows = sorted({0.0, self.smooth}) if tracking_error(samples, ctx.path) and ctx.jerk is None else [0.0]
+        # A law with moving ends is not averaged (an average starts and ends at rest).
+        averaged = ctx.jerk is None and ctx.boundary == (0.0, 0.0)
+        windows = sorted({0.0, self.smooth}) if tracking_error(samples, ctx.path) and averaged else [0.0]
         return _Evidence(fit, loop, s, (up, down), measured, period, windows)
 
     def _plan_on(self, evidence: "_Evidence", newest: Run,
@@ -353,7 +357,8 @@ class TorqueMapUpdate(Update):
         std = e.fit.predict(e.s, ref[0], ref[1])[1]
         swing = self._transient_margins(e.loop, clean, e.s, e.measured, e.period)
         try:
-            targets = [time_optimal(self._rows_at(e, ref[0], std, swing), ctx.path, jerk=ctx.jerk), *also]
+            targets = [time_optimal(self._rows_at(e, ref[0], std, swing), ctx.path, jerk=ctx.jerk,
+                                    boundary=ctx.boundary), *also]
         except LearningError:
             targets = list(also)
         steps = [self._between(e, clean, fast, allowed, envelope) for fast in targets
@@ -423,7 +428,7 @@ class TorqueMapUpdate(Update):
         return TorqueMapConstraints(
             ctx.path, ctx.velocity, ctx.acceleration, torque=ctx.torque, torque_map=e.fit, reference=(e.s, sd),
             margin_up=self.confidence * std + e.misses[0] + swing[0],
-            margin_down=self.confidence * std + e.misses[1] + swing[1])
+            margin_down=self.confidence * std + e.misses[1] + swing[1], boundary=ctx.boundary)
 
     def _excess(self, evidence: "_Evidence", law: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """``(s, over_up, over_down)`` at every control sample of ``law``: how far the torque the
@@ -483,7 +488,8 @@ class TorqueMapUpdate(Update):
             candidate = TorqueMapConstraints(
                 ctx.path, ctx.velocity, ctx.acceleration, torque=ctx.torque, torque_map=fit,
                 reference=(s, ref[0]), margin_up=self.confidence * trial + up + trial_up,
-                margin_down=self.confidence * trial + down + trial_down, smooth=window, jerk=ctx.jerk)
+                margin_down=self.confidence * trial + down + trial_down, smooth=window, jerk=ctx.jerk,
+                boundary=ctx.boundary)
             try:
                 # A smoothed law: one solve while placing the margins (any excess of the average
                 # slows it all); the rows' final plan draws the bounds in where it is over instead.
@@ -737,7 +743,7 @@ def _solved(constraints: TorqueMapConstraints, path, window: float, jerk, tighte
     :func:`~topto.core.jerk.jerk_limited`), so that the margins are placed at the states the
     plant will run."""
     return time_optimal(constraints, path, smooth=0.0 if jerk is not None else window, tightenings=tightenings,
-                        jerk=jerk)
+                        jerk=jerk, boundary=constraints.boundary)
 
 
 def _within_jerk(law: Trajectory, jerk, kinematic: KinematicConstraints) -> bool:
