@@ -43,9 +43,30 @@ def test_the_solve_starts_and_ends_at_the_boundary_velocities_within_every_limit
     np.testing.assert_allclose(sample.qd[0], cosine_path.dq(0.0)[0] * 0.5, rtol=1e-12)
     assert kinematic_violation(sample, robot.joint_names, robot.position_lower, robot.position_upper,
                                robot.velocity * (1 + 1e-6), np.asarray(PAPER_ACCELERATION) * (1 + 1e-6)) is None
-    # After T the sample holds the end of the path at the end velocity: the state handed over.
+    # After T the sample holds the law's state at T: the state handed over.
     after = moving.at(np.array([moving.duration + 0.01]))
-    assert after.s[0] == 1.0 and after.sd[0] == pytest.approx(0.4) and after.sdd[0] == 0.0
+    assert after.s[0] == 1.0 and after.sd[0] == pytest.approx(0.4) and after.sdd[0] == moving.segment_sdd[-1]
+
+
+@pytest.mark.parametrize("fraction", [0.5, 0.9])
+def test_near_the_most_the_ends_allow_every_sample_keeps_the_limits_after_the_end_too(robot, fraction):
+    from topto.app.options import PlanConfig
+    from topto.app.wiring import load_path
+    from topto.core.constraints import KinematicConstraints
+    from topto.robots.limits import resolve_limits
+
+    # The pick-and-place's end: q″ ṡ² alone is over joint 2's acceleration limit at 0.9 of the
+    # most ṡ there, which the law's own s̈ brings back within it (a sample after T at s̈ = 0 was 3% over).
+    path = load_path(PlanConfig(path=os.path.join(os.path.dirname(__file__), os.pardir, "examples", "paths",
+                                                  "topto6_pick_place.csv")), robot)
+    limits = resolve_limits(robot)
+    rows = KinematicConstraints(path, limits["velocity"], limits["acceleration"])
+    top = rows.mvc(np.array([0.0, 1.0]))
+    law = time_optimal(rows, path, boundary=(fraction * top[0], fraction * top[1]))
+    sample = law.sample(2.5e-4)                # a simulated servo's physics rate
+    assert sample.t[-1] >= law.duration
+    assert kinematic_violation(sample, robot.joint_names, robot.position_lower, robot.position_upper,
+                               limits["velocity"] * (1 + 1e-6), limits["acceleration"] * (1 + 1e-6)) is None
 
 
 def test_the_same_law_without_boundary_velocities_is_the_one_from_rest(cosine_path, cosine_rows):

@@ -51,7 +51,10 @@ def test_trajectory_validation(straight):
     with pytest.raises(ValueError):
         Trajectory(straight, s, np.array([0, 1, 0, 1, 0.0]))  # stops mid-path
     with pytest.raises(ValueError):
-        Trajectory(straight, s, np.array([0.5, 1, 1, 1, 0.0]))  # does not start at rest
+        Trajectory(straight, s, np.array([-0.5, 1, 1, 1, 0.0]))  # starts backwards
+    with pytest.raises(ValueError):
+        Trajectory(straight, s, np.array([0, 1, 1, 1, np.inf]))
+    assert Trajectory(straight, s, np.array([0.5, 1, 1, 1, 0.0])).moving_ends     # starts moving: allowed
     with pytest.raises(ValueError):
         Trajectory(straight, s, np.array([0, 1, np.nan, 1, 0.0]))
     traj = Trajectory(straight, s, np.array([0, 1, 1, 1, 0.0]))

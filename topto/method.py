@@ -117,9 +117,8 @@ class Method:
         """Both steps; ``step1`` and ``history``: what earlier sessions did (resume)."""
         say = self.observer.say
         if step1 is None and self.problem.moving_ends:
-            say("step 1: the continuous solve on the kinematic limits between the boundary velocities "
-                f"{self.problem.boundary[0]:g} and {self.problem.boundary[1]:g} /s")
-            step1 = self._between_boundaries()
+            say("step 1: the continuous solve on the kinematic limits between ṡ = %g and %g /s" % self.problem.boundary)
+            step1 = LearnResult.between_boundaries(self.problem, self.path, self.learner.name)
         elif step1 is None:
             say(f"learning with {self.learner.name}")
             step1 = self.learner.learn(self.problem, progress=self.progress)
@@ -166,22 +165,6 @@ class Method:
                     say(f"verifying the trajectory of run {k - clean + 1} ({clean} of {self.verify + 1} clean)")
         except Stop as stop:
             return Outcome(stop.status, runs, problem, stop.error, stop.run, stop.note)
-
-    def _between_boundaries(self) -> LearnResult:
-        """Step 1 with a moving boundary: the learner's grid runs from rest to rest, so the law is the
-        continuous solve on the same kinematic rows (:func:`~topto.core.topp.time_optimal`); its grid
-        path is the row nearest it at each column (what figures draw)."""
-        t0 = time.perf_counter()
-        grid = self.problem.grid
-        empty = LearnResult(self.learner.name, np.zeros(grid.shape[0], np.int64), 0.0, "solved")
-        try:
-            solved = empty.refined(self.problem, self.path)
-        except InfeasiblePath as exc:
-            raise InfeasiblePath(f"step 1: {first_line(exc)}") from None
-        assert solved.refined_s is not None and solved.refined_sd is not None
-        nearest = np.interp(grid.s, solved.refined_s, solved.refined_sd) / max(float(grid.sd[-1]), 1e-300)
-        rows = np.clip(np.rint(nearest * (grid.shape[1] - 1)), 0, grid.shape[1] - 1).astype(np.int64)
-        return dataclasses.replace(solved, path=rows, learn_s=time.perf_counter() - t0)
 
     def _first(self, runs: list[Run], problem: PhaseProblem, step1: LearnResult):
         """What to run first: step 1's trajectory, or the decision after the newest earlier run."""

@@ -126,8 +126,8 @@ class Trajectory:
     def sample(self, dt: float = 1e-3) -> TrajectorySample:
         """Sample at ``t = 0, dt, 2 dt, …`` up to the first sample at or after T.
 
-        Samples after T hold the end of the path, at rest (at ``sd[-1]``, s̈ = 0, for a law that
-        ends moving: the state it hands over).
+        Samples after T hold the end of the path at rest (a law that ends moving: its state at T,
+        ṡ = ``sd[-1]`` and the s̈ of its last segment, the state it hands over).
 
         Args:
             dt: Control period [s], > 0.
@@ -149,7 +149,7 @@ class Trajectory:
 
     def at(self, t) -> TrajectorySample:
         """The trajectory at the increasing times ``t`` [s] (any spacing; after T: at the end, at rest or
-        at its end velocity ``sd[-1]``)."""
+        in its state at T, :meth:`sample`)."""
         t = np.asarray(t, dtype=float)
         knots = self.knot_times
         total = knots[-1]
@@ -164,7 +164,9 @@ class Trajectory:
         after = t >= total
         s = np.where(after, 1.0, np.clip(s, 0.0, 1.0))
         sd = np.where(after, self.sd[-1], np.maximum(sd, 0.0))
-        sdd = np.where(after, 0.0, sdd_seg)
+        # At rest after a stop; after a moving end, the end's own s̈ (its q̈ is within the limits
+        # there, while s̈ = 0 with ṡ > 0 is a q̈ = q″ ṡ² no row checked).
+        sdd = np.where(after, self.segment_sdd[-1] if self.sd[-1] > 0.0 else 0.0, sdd_seg)
         q, dq, ddq = self.path.derivatives(s)
         return TrajectorySample(
             t=t, s=s, sd=sd, sdd=sdd, q=q,

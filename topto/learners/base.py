@@ -11,6 +11,7 @@ from typing import Any, Callable, ClassVar, Union
 
 import numpy as np
 
+from topto.core.errors import InfeasiblePath
 from topto.core.jerk import AveragedLaw, jerk_limited
 from topto.core.problem import PhaseProblem
 from topto.core.topp import time_optimal
@@ -98,6 +99,27 @@ class LearnResult:
                                    T=law.duration,
                                    learn_s=self.learn_s + time.perf_counter() - t0)
 
+
+    @classmethod
+    def between_boundaries(cls, problem: PhaseProblem, path, learner: str) -> "LearnResult":
+        """Step 1 of a problem with a moving boundary (:attr:`~topto.core.problem.PhaseProblem.boundary`):
+        a grid path runs from rest to rest, so the law is the continuous solve on the problem's
+        kinematic rows (:meth:`refined`), status ``solved``, by ``learner`` (its name); its grid
+        path is the row nearest the law at each column (what figures draw).
+
+        Raises:
+            InfeasiblePath: the limits cannot keep the start velocity or reach the end one.
+        """
+        t0 = time.perf_counter()
+        grid = problem.grid
+        try:
+            solved = cls(learner, np.zeros(grid.shape[0], np.int64), 0.0, "solved").refined(problem, path)
+        except InfeasiblePath as exc:
+            raise InfeasiblePath(f"step 1: {exc}") from None
+        assert solved.refined_s is not None and solved.refined_sd is not None
+        nearest = np.interp(grid.s, solved.refined_s, solved.refined_sd) / max(float(grid.sd[-1]), 1e-300)
+        rows = np.clip(np.rint(nearest * (grid.shape[1] - 1)), 0, grid.shape[1] - 1).astype(np.int64)
+        return dataclasses.replace(solved, path=rows, learn_s=time.perf_counter() - t0)
 
     def refined(self, problem: PhaseProblem, path) -> "LearnResult":
         """This result with the continuous time-optimal solve on ``problem``'s constraints (unchanged
