@@ -7,7 +7,8 @@ kinematic limits allow at that end (the maximum-velocity curve at s = 0 and s = 
 seed each time; fraction 0 is the plan from rest to rest.
 
 Per plan it prints the boundary velocities [1/s], runs to the first violation-free run (step 1's
-included), the largest |τ|/τmax any run measured, T of step 1 and of the final run, and the
+included) and in all (the loop goes on while the update expects a faster law), the largest
+|τ|/τmax any run measured, T of step 1 and of the final run, and the
 largest tracking error of the final run over its first 20 ms and over the whole run [mrad]
 (the simulated servo starts the arm at the first state, velocity included).
 
@@ -17,6 +18,7 @@ largest tracking error of the final run over its first 20 ms and over the whole 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 import time
@@ -57,12 +59,18 @@ def _start_error(folder: str, dof: int, within: float = 0.02) -> float:
 def run(case: str, start: float, end: float, seed: int) -> dict:
     from topto.app.options import PlanConfig
     from topto.app.plan import plan
+    from topto.core.errors import ToptoError
 
     out = os.path.join(tempfile.mkdtemp(prefix="bench-boundary-"), "run")
     config = PlanConfig(path=CASES[case], plant="mujoco", seed=seed, out=out, start_velocity=start,
                         end_velocity=end)
     t0 = time.perf_counter()
-    summary = plan(config).summary
+    try:
+        summary = plan(config).summary
+    except ToptoError as exc:          # the loop stopped (the summary says why): a figure too
+        with open(os.path.join(out, "summary.json")) as fh:
+            summary = json.load(fh)
+        summary["final"] = {**(summary.get("final") or {}), "status": f"{summary['final']['status']}: {exc}"}
     runs = summary["interactions"]
     clean = [r["k"] for r in runs if r["violations"] == 0]
     final = runs[-1]
@@ -97,10 +105,14 @@ def main() -> None:
     rest = {r["case"]: r for r in records if r["fraction"] == 0.0}
     for r in records:
         base = rest.get(r["case"])
-        vs = "–" if base is None or r is base else f"{100 * (r['T_final'] / base['T_final'] - 1):+.1f}%"
-        print(f"| {r['case']} | {r['start']:.3f}, {r['end']:.3f} | {r['runs_to_clean']} of {r['runs']} | "
+        done = r["status"].startswith("violation-free")
+        vs = "–" if base is None or r is base or not done else f"{100 * (r['T_final'] / base['T_final'] - 1):+.1f}%"
+        print(f"| {r['case']} | {r['start']:.3f}, {r['end']:.3f} | {r['runs_to_clean'] or 'none'} of {r['runs']} | "
               f"{r['worst_ratio']:.3f} | {r['T_step1']:.4f} | {r['T_final']:.4f} | {vs} | "
               f"{r['start_mrad']:.2f} | {r['tracking_mrad']:.2f} |")
+    for r in records:
+        if not r["status"].startswith("violation-free"):
+            print(f"\n{r['case']} at {r['fraction']:g}: {r['status']}")
 
 
 if __name__ == "__main__":

@@ -44,8 +44,11 @@ def test_the_solve_starts_and_ends_at_the_boundary_velocities_within_every_limit
     assert kinematic_violation(sample, robot.joint_names, robot.position_lower, robot.position_upper,
                                robot.velocity * (1 + 1e-6), np.asarray(PAPER_ACCELERATION) * (1 + 1e-6)) is None
     # After T the sample holds the law's state at T: the state handed over.
-    after = moving.at(np.array([moving.duration + 0.01]))
-    assert after.s[0] == 1.0 and after.sd[0] == pytest.approx(0.4) and after.sdd[0] == moving.segment_sdd[-1]
+    after = moving.at(np.array([moving.duration, moving.duration + 0.001]))
+    assert np.all(after.s == 1.0) and np.allclose(after.sd, 0.4) and np.all(after.sdd == moving.segment_sdd[-1])
+    # ... q going on at the velocity handed over (a reference held at q(1) is a spike for a servo).
+    np.testing.assert_allclose(after.q[1], after.q[0] + 0.001 * after.qd[0], rtol=1e-12)
+    np.testing.assert_allclose(after.q[0], cosine_path.q(1.0)[0], atol=1e-12)
 
 
 @pytest.mark.parametrize("fraction", [0.5, 0.9])
@@ -75,8 +78,8 @@ def test_the_same_law_without_boundary_velocities_is_the_one_from_rest(cosine_pa
 
 
 @pytest.mark.parametrize("boundary, fragment", [
-    ((5.0, 0.0), "the start velocity 5 /s is more than the limits allow at s = 0"),
-    ((0.0, 5.0), "the end velocity 5 /s is more than the limits allow at s = 1"),
+    ((5.0, 0.0), "the start velocity 5 /s is more than the constraints allow at s = 0"),
+    ((0.0, 5.0), "the end velocity 5 /s is more than the constraints allow at s = 1"),
 ])
 def test_a_boundary_velocity_the_limits_cannot_keep_is_refused(cosine_path, cosine_rows, boundary, fragment):
     with pytest.raises(InfeasiblePath, match=fragment):
@@ -89,8 +92,18 @@ def test_an_end_velocity_too_high_to_reach_is_refused(small_path):
     # High velocity limits, low accelerations: the end's speed is allowed there, but not reachable.
     rows = KinematicConstraints(small_path, [50.0, 50.0, 50.0], [1.0, 1.0, 1.0])
     top = float(rows.mvc(np.array([1.0]))[0])
-    with pytest.raises(InfeasiblePath, match="cannot be reached within the limits"):
+    with pytest.raises(InfeasiblePath, match="cannot be reached within the constraints"):
         time_optimal(rows, small_path, boundary=(0.0, 0.9 * top))
+
+
+def test_an_average_in_time_takes_no_law_with_moving_ends(cosine_path, cosine_rows):
+    from topto.core.jerk import AveragedLaw
+    from topto.core.topp import smoothed
+
+    moving = time_optimal(cosine_rows, cosine_path, boundary=(0.5, 0.0))
+    for average in (lambda: AveragedLaw.of(moving, 0.01), lambda: smoothed(moving, 0.01)):
+        with pytest.raises(ValueError, match="starts and ends at rest"):
+            average()
 
 
 def test_an_average_in_time_takes_no_boundary_velocity(cosine_path, cosine_rows):
@@ -149,11 +162,20 @@ def test_plan_learns_a_law_that_starts_and_ends_moving(tmp_path):
     # Resumed, it reads the same problem back (the boundary is part of the run's fingerprint).
     again = runner.invoke(app, ["plan", "--resume", str(out)])
     assert again.exit_code == 0, again.output
+    # Exported, it ends at T exactly, at the end of the path, moving: the state handed over.
+    exported = runner.invoke(app, ["export", str(out), "--format", "ros2-json", "-o", str(tmp_path / "move.json")])
+    assert exported.exit_code == 0, exported.output
+    assert "it starts at ṡ = 0.5 /s and ends at 0.4 /s" in exported.stderr
+    points = json.loads((tmp_path / "move.json").read_text())["points"]
+    final = summary["interactions"][-1]["T"]
+    end = points[-1]["time_from_start"]
+    assert end["sec"] + 1e-9 * end["nanosec"] == pytest.approx(final, abs=1e-9)
+    assert min(abs(v) for v in points[0]["velocities"][:3]) > 0.1 and max(map(abs, points[-1]["velocities"])) > 0.1
 
 
 @pytest.mark.parametrize("extra, fragments", [
     (["--start-velocity", "-0.5"], ["start velocity", "-0.5"]),
-    (["--end-velocity", "5"], ["step 1", "the end velocity 5 /s is more than the limits allow"]),
+    (["--end-velocity", "5"], ["step 1, on the kinematic limits", "the end velocity 5 /s is more than"]),
     (["--start-velocity", "0.5", "--jerk-limit", "500,500,500,500,500,500"], ["--jerk-limit", "one program"]),
     (["--start-velocity", "0.5", "--update", "paper"], ["update 'paper'", "rest to rest"]),
     (["--start-velocity", "0.5", "--plant", "can-servo"], ["plant 'can-servo' runs every trajectory from rest"]),
@@ -164,3 +186,15 @@ def test_a_boundary_velocity_plan_cannot_run_is_one_line(tmp_path, extra, fragme
     result = runner.invoke(app, ["plan", "--path", "cosine", "--plant", "pinocchio", "--out", str(out), *extra])
     one_line_error(result, *fragments, status=None)
     assert not out.exists() or not (out / "interactions").exists()
+
+
+def test_a_law_that_misses_the_problems_boundary_velocities_is_refused(small_problem, small_path):
+    from topto.core.errors import LearningError
+    from topto.learners.base import LearnResult
+
+    # A grid path that ends in a row above 0 on a problem from rest to rest: a learner's bug,
+    # run on a simulated plant as a law that ends moving if nothing checked it.
+    rows = np.ones(small_problem.grid.shape[0], np.int64)
+    rows[0] = 0
+    with pytest.raises(LearningError, match="not between the boundary velocities 0 and 0 /s"):
+        LearnResult("buggy", rows, 1.0, "converged").trajectory(small_problem, small_path)

@@ -228,9 +228,9 @@ class Method:
         """Run ``learned``'s trajectory on the plant (within the jerk limits and ``problem``'s rows) and judge it."""
         try:                            # itself without a jerk limit
             learned = learned.jerk_limited(self.problem, self.path, self.jerk, problem.constraints)
+            trajectory = learned.trajectory(self.problem, self.path)
         except (ToptoError, ValueError) as exc:
             raise Stop("relearn-failed", LearningError(f"run {k}: {first_line(exc)}"), None, first_line(exc)) from None
-        trajectory = learned.trajectory(self.problem, self.path)
         t0 = time.perf_counter()
         fault: PlantError | None = None
         try:

@@ -182,6 +182,11 @@ def print_summary(summary: dict, run_dir: str) -> None:
     if summary.get("mismatch"):
         head.add_row("mismatch profile", summary["mismatch"]["name"])
     head.add_row("grid", "x".join(map(str, summary["grid"])))
+    from topto.app.run_report import boundary_text
+
+    boundary = boundary_text(summary)
+    if boundary:
+        head.add_row("boundary ṡ(0), ṡ(1)", boundary)
     head.add_row("step 1: trajectory time T", f"{s1['T']:.4f} s")
     head.add_row("step 1: status", s1["status"] + (" (episode cap reached)" if s1["cap_hit"] else ""))
     head.add_row("step 1: episodes", f"{s1['episodes']}")
@@ -400,8 +405,11 @@ def export(
 
     result = run_export(run_dir, fmt, output, rate=rate, run=run)
     which = f"run {result.k}" + (", the final one" if result.final else "") + (", step 1's" if result.k == 0 else "")
+    # A law with moving ends is a move to chain at speed: said, since a controller run from rest cannot.
+    moving = ("; it starts at ṡ = %g /s and ends at %g /s: chain it, a controller at rest cannot run it alone"
+              % result.boundary) if any(result.boundary) else ""
     err.print(f"topto export: {which}: {result.points} points at {result.rate:g} Hz over T = {result.duration:.4f} s"
-              f"{', with measured torques' if result.torques else ''}", markup=False)
+              f"{', with measured torques' if result.torques else ''}{moving}", markup=False)
     out.print(result.file, markup=False)
 
 

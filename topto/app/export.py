@@ -34,7 +34,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from topto.core.checks import check_number
-from topto.core.errors import ConfigError, ToptoError, first_line, one_line, read_text
+from topto.core.errors import ConfigError, LearningError, ToptoError, first_line, one_line, read_text
 from topto.core.files import atomic_write_bytes, csv_text
 from topto.core.jerk import jerk_of
 from topto.core.problem import available_memory
@@ -93,7 +93,8 @@ class RunTrajectory:
 
 @dataclass(frozen=True)
 class ExportResult:
-    """What :func:`export` wrote: the file, its format, the run, the rate [Hz], the points and T [s]."""
+    """What :func:`export` wrote: the file, its format, the run, the rate [Hz], the points, T [s],
+    whether measured torques are in it and the boundary velocities ṡ(0), ṡ(1) [1/s]."""
 
     file: str
     format: str
@@ -103,6 +104,7 @@ class ExportResult:
     points: int
     duration: float
     torques: bool
+    boundary: tuple[float, float] = (0.0, 0.0)
 
 
 def export(run_dir: str, fmt: str, output: str, *, rate: float | None = None, run: int | None = None,
@@ -134,7 +136,8 @@ def export(run_dir: str, fmt: str, output: str, *, rate: float | None = None, ru
     except OSError as exc:
         raise ConfigError(f"cannot write {output}: {exc.strerror or exc}") from None
     return ExportResult(output, fmt, rt.k, rt.final, 1.0 / dt, int(sample.t.size), rt.trajectory.duration,
-                        fmt in ("csv", "npz") and rt.measured_t is not None)
+                        fmt in ("csv", "npz") and rt.measured_t is not None,
+                        (float(rt.trajectory.sd[0]), float(rt.trajectory.sd[-1])))
 
 
 # Checks of the command's values -------------------------------------------------------------
@@ -285,8 +288,12 @@ def time_law(file: str, summary: dict, path, where: str) -> Trajectory:
             raise ValueError("an averaged time law without its refined law")
         learned = LearnResult(str(result.get("learner", "")), index, float(result.get("T", 0.0)),
                               str(result.get("status", "")), **refined, window=float(window))
-        return learned.trajectory(SimpleNamespace(grid=grid), path)
-    except (KeyError, TypeError, ValueError) as exc:
+        boundary = summary.get("boundary_velocity", [0.0, 0.0])     # (a run from before they were recorded)
+        if not (isinstance(boundary, list) and len(boundary) == 2 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and 0.0 <= v < np.inf for v in boundary)):
+            raise ValueError("its summary's boundary_velocity is not two numbers ≥ 0")
+        return learned.trajectory(SimpleNamespace(grid=grid, boundary=tuple(map(float, boundary))), path)
+    except (KeyError, TypeError, ValueError, LearningError) as exc:
         raise ConfigError(f"{file} holds no time law of this run ({first_line(exc)}); the run directory was edited"
                           ) from None
 
@@ -405,7 +412,8 @@ def load_run_trajectory(run_dir: str, run: int | None = None, registry=None) -> 
 
 def export_sample(rt: RunTrajectory, dt: float | None = None) -> tuple[TrajectorySample, float]:
     """The trajectory at ``t = 0, dt, 2 dt, …`` up to the first sample at or after T (then at rest at
-    the end), as :meth:`Trajectory.sample` gives it; ``dt`` [s] defaults to the control period."""
+    the end), as :meth:`Trajectory.sample` gives it; ``dt`` [s] defaults to the control period. A
+    law that ends moving ends at T exactly, at q(1) in the state it hands over to the next move."""
     dt = rt.control_period if dt is None else dt
     duration = rt.trajectory.duration
     count = duration / dt + 2
@@ -413,6 +421,8 @@ def export_sample(rt: RunTrajectory, dt: float | None = None) -> tuple[Trajector
     if count > MAX_SAMPLES or need > available_memory() // 2:
         raise ConfigError(f"{1.0 / dt:g} Hz over the trajectory's {duration:.4g} s is {count:.3g} points "
                           f"(about {need / 2 ** 20:.0f} MiB): too many to export; choose a lower --rate")
+    if rt.trajectory.sd[-1] > 0.0:
+        return rt.trajectory.at(np.r_[np.arange(int(np.ceil(duration / dt - 1e-9))) * dt, duration]), dt
     return rt.trajectory.sample(dt), dt
 
 

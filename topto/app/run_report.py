@@ -60,6 +60,15 @@ def _cell(value, spec: str = "", over: bool = False) -> str:
     return f'<td class="over">{text}</td>' if over else f"<td>{text}</td>"
 
 
+def boundary_text(summary: dict) -> str | None:
+    """``"0.5, 0.4 1/s"``: the run's boundary velocities ṡ(0), ṡ(1) if it had any (None: from rest to rest)."""
+    boundary = summary.get("boundary_velocity")
+    if not (isinstance(boundary, list) and len(boundary) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in boundary) and any(boundary)):
+        return None
+    return f"{boundary[0]:g}, {boundary[1]:g} 1/s"
+
+
 def _table(header: list[str], rows: list[list[str]]) -> str:
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     return f"<table><tr>{head}</tr>" + "".join(f"<tr>{''.join(r)}</tr>" for r in rows) + "</table>"
@@ -74,6 +83,8 @@ def _page(summary: dict, has_motion: bool, missing: str | None = None) -> str:
              ("mismatch profile", (summary.get("mismatch") or {}).get("name") or "–"),
              ("learner", summary["learner"]), ("grid", "x".join(map(str, summary["grid"]))),
              ("seed", str(summary.get("seed"))), ("created", str(summary.get("created", "–")))]
+    if boundary_text(summary):
+        facts.insert(6, ("boundary ṡ(0), ṡ(1)", boundary_text(summary)))
     lines = [f"<h1>topto run — {html.escape(title)}</h1>",
              _table(["", ""], [[_cell(k), _cell(v)] for k, v in facts])]
     outcome = [["step 1: trajectory time T", f"{s1['T']:.4f} s"],

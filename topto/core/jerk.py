@@ -85,6 +85,8 @@ class AveragedLaw(Trajectory):
             raise ValueError(f"averaging window must be > 0, got {window}")
         if window < MIN_WINDOW:
             raise ValueError(f"averaging window must be ≥ {MIN_WINDOW:g} s, got {window:g}")
+        if plan.moving_ends:
+            raise ValueError("an average in time starts and ends at rest: it takes no law that starts or ends moving")
         times = _column_times(plan, window)
         sd = _plan_state(plan, times)[1] - _plan_state(plan, times - window)[1]        # ṡ_W = Δs / W
         sd = np.maximum(sd / window, 1e-12)

@@ -334,15 +334,15 @@ def _solve_shrunk(rows, s, x_cap, path, shrink, moving_shrink=None, boundary=(0.
         lower, upper = rows.lower / factor, rows.upper / factor
     start, end = (float(v) for v in boundary)
     if end ** 2 > x_cap[-1]:
-        raise InfeasiblePath(f"the end velocity {end:g} /s is more than the limits allow at s = 1 on this path "
+        raise InfeasiblePath(f"the end velocity {end:g} /s is more than the constraints allow at s = 1 on this path "
                              f"(at most {np.sqrt(x_cap[-1]):.4g} /s)")
     top, x = _reach(rows.a, rows.b, lower, upper, s, x_cap, start ** 2, end ** 2)
     if start ** 2 > top[0]:
         # From a speed above the backward pass's bound no admissible s̈ keeps the path within the rows.
-        raise InfeasiblePath(f"the start velocity {start:g} /s is more than the limits allow at s = 0 on this path "
-                             f"(at most {np.sqrt(max(top[0], 0.0)):.4g} /s, reaching the end velocity {end:g} /s)")
+        raise InfeasiblePath(f"the start velocity {start:g} /s is more than the constraints allow at s = 0 on this "
+                             f"path (at most {np.sqrt(max(top[0], 0.0)):.4g} /s, reaching the end velocity {end:g} /s)")
     if end > 0.0 and x[-1] < end ** 2 * (1.0 - 1e-9):
-        raise InfeasiblePath(f"the end velocity {end:g} /s cannot be reached within the limits (at most "
+        raise InfeasiblePath(f"the end velocity {end:g} /s cannot be reached within the constraints (at most "
                              f"{np.sqrt(max(x[-1], 0.0)):.4g} /s at s = 1 from the start velocity {start:g} /s)")
     if np.any(x[1:-1] <= 0.0):
         k = int(np.argmax(x[1:-1] <= 0.0)) + 1
@@ -450,6 +450,8 @@ def smoothed(trajectory: Trajectory, window: float) -> Trajectory:
     """
     if window <= 0.0:
         return trajectory
+    if trajectory.moving_ends:
+        raise ValueError("an average in time starts and ends at rest: it takes no law that starts or ends moving")
     dt = min(window / 20.0, trajectory.duration / 2000.0, COLUMN_PERIOD)
     n = max(int(round(window / dt)), 2)
     t = np.arange(int(np.ceil(trajectory.duration / dt)) + n + 2) * dt

@@ -126,8 +126,9 @@ class Trajectory:
     def sample(self, dt: float = 1e-3) -> TrajectorySample:
         """Sample at ``t = 0, dt, 2 dt, …`` up to the first sample at or after T.
 
-        Samples after T hold the end of the path at rest (a law that ends moving: its state at T,
-        ṡ = ``sd[-1]`` and the s̈ of its last segment, the state it hands over).
+        Samples after T hold the end of the path at rest. A law that ends moving goes on from its
+        state at T, the state it hands over: ṡ = ``sd[-1]``, the s̈ of its last segment, and q
+        moving on at that q̇ from q(1) (what the next move does; s stays 1).
 
         Args:
             dt: Control period [s], > 0.
@@ -148,8 +149,8 @@ class Trajectory:
         return np.clip(np.searchsorted(knots, t, side="right") - 1, 0, self.s.size - 2)
 
     def at(self, t) -> TrajectorySample:
-        """The trajectory at the increasing times ``t`` [s] (any spacing; after T: at the end, at rest or
-        in its state at T, :meth:`sample`)."""
+        """The trajectory at the increasing times ``t`` [s] (any spacing; after T: at the end at rest, or
+        going on from its state at T, :meth:`sample`)."""
         t = np.asarray(t, dtype=float)
         knots = self.knot_times
         total = knots[-1]
@@ -168,9 +169,15 @@ class Trajectory:
         # there, while s̈ = 0 with ṡ > 0 is a q̈ = q″ ṡ² no row checked).
         sdd = np.where(after, self.segment_sdd[-1] if self.sd[-1] > 0.0 else 0.0, sdd_seg)
         q, dq, ddq = self.path.derivatives(s)
+        qd = dq * sd[:, None]
+        if self.sd[-1] > 0.0 and after.any():
+            # After a moving end the arm goes on at the velocity it hands over (the next move's start):
+            # a reference held at q(1) while the arm moves on is a position error a servo answers
+            # with a torque spike (1.4 × joint 2's limit at the sample after the end of cosine).
+            q = q + np.where(after, t - total, 0.0)[:, None] * qd
         return TrajectorySample(
             t=t, s=s, sd=sd, sdd=sdd, q=q,
-            qd=dq * sd[:, None],
+            qd=qd,
             qdd=dq * sdd[:, None] + ddq * (sd ** 2)[:, None],
             segment=seg,
         )

@@ -11,7 +11,7 @@ from typing import Any, Callable, ClassVar, Union
 
 import numpy as np
 
-from topto.core.errors import InfeasiblePath
+from topto.core.errors import InfeasiblePath, LearningError
 from topto.core.jerk import AveragedLaw, jerk_limited
 from topto.core.problem import PhaseProblem
 from topto.core.topp import time_optimal
@@ -76,12 +76,23 @@ class LearnResult:
         return self.status == "episode-cap"
 
     def trajectory(self, problem: PhaseProblem, path) -> Trajectory:
-        """The learnt time law on ``path`` (the refined one, if any; averaged over ``window``)."""
+        """The learnt time law on ``path`` (the refined one, if any; averaged over ``window``).
+
+        Raises:
+            LearningError: the law does not start and end at the problem's boundary velocities
+                (a learner's or a constraint set's law that ignored them).
+        """
         if self.refined_s is not None and self.refined_sd is not None:
             law = Trajectory(path, self.refined_s, self.refined_sd)
         else:
             law = Trajectory(path, problem.grid.s, problem.grid.sd[self.path])
-        return AveragedLaw.of(law, self.window) if self.window > 0.0 else law
+        law = AveragedLaw.of(law, self.window) if self.window > 0.0 else law
+        ends = (float(law.sd[0]), float(law.sd[-1]))
+        if not np.allclose(ends, problem.boundary, rtol=1e-9, atol=1e-12):
+            raise LearningError(f"the time law of {self.learner} runs from ṡ = {ends[0]:g} to {ends[1]:g} /s, not "
+                                f"between the boundary velocities {problem.boundary[0]:g} and "
+                                f"{problem.boundary[1]:g} /s")
+        return law
 
     def jerk_limited(self, problem: PhaseProblem, path, jerk, constraints=None) -> "LearnResult":
         """This result run averaged over the shortest window (and slowed as little as needed) that
@@ -115,7 +126,7 @@ class LearnResult:
         try:
             solved = cls(learner, np.zeros(grid.shape[0], np.int64), 0.0, "solved").refined(problem, path)
         except InfeasiblePath as exc:
-            raise InfeasiblePath(f"step 1: {exc}") from None
+            raise InfeasiblePath(f"step 1, on the kinematic limits: {exc}") from None
         assert solved.refined_s is not None and solved.refined_sd is not None
         nearest = np.interp(grid.s, solved.refined_s, solved.refined_sd) / max(float(grid.sd[-1]), 1e-300)
         rows = np.clip(np.rint(nearest * (grid.shape[1] - 1)), 0, grid.shape[1] - 1).astype(np.int64)

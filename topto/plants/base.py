@@ -39,8 +39,9 @@ class Plant(abc.ABC):
     takes_mismatch: ClassVar[bool] = False
     #: The plant can run a trajectory that starts or ends moving (``--start-velocity``,
     #: ``--end-velocity``): it starts the arm in the trajectory's first state, velocity included,
-    #: and stops measuring at its end. A simulator can; an arm that is at rest before and after
-    #: every run cannot, and the safety gate refuses it such a trajectory.
+    #: and after a moving end goes on at the velocity handed over until its last sample
+    #: (:meth:`~topto.core.trajectory.Trajectory.sample`). A simulator can; an arm that is at
+    #: rest before and after every run cannot, and the safety gate refuses it such a trajectory.
     moving_ends: ClassVar[bool] = False
 
     @classmethod

@@ -149,6 +149,8 @@ def load_learned(file: str, fingerprint: str, learner, state_file: str | None = 
                          or optional["refined_s"].ndim != 1 or optional["refined_s"].dtype.kind != "f"
                          or optional["refined_sd"].dtype.kind != "f"):
             raise ValueError("the refined time law is not two float vectors of one length")
+        if optional and not (np.all(np.isfinite(optional["refined_sd"])) and np.all(optional["refined_sd"] >= 0.0)):
+            raise ValueError("the refined time law's ṡ is not finite and ≥ 0")
         result = _learn_result()(**values, **{k: arrays[k] for k in _RESULT_ARRAYS}, **optional)
     except (KeyError, TypeError, ValueError) as exc:
         raise ConfigError(f"{file} holds no learning result of learner '{learner.name}' ({exc})") from None
