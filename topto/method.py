@@ -227,7 +227,8 @@ class Method:
     def _execute(self, k: int, learned: LearnResult, verifying: bool, problem: PhaseProblem) -> Run:
         """Run ``learned``'s trajectory on the plant (within the jerk limits and ``problem``'s rows) and judge it."""
         try:                            # itself without a jerk limit
-            learned = learned.jerk_limited(self.problem, self.path, self.jerk, problem.constraints)
+            learned = learned.jerk_limited(self.problem, self.path, self.jerk, problem.constraints,
+                                           self.update.continuous)
             trajectory = learned.trajectory(self.problem, self.path)
         except (ToptoError, ValueError) as exc:
             raise Stop("relearn-failed", LearningError(f"run {k}: {first_line(exc)}"), None, first_line(exc)) from None
@@ -246,8 +247,7 @@ class Method:
         except (ToptoError, ValueError, ArithmeticError, RuntimeError) as exc:
             raise self._failed(k, first_line(exc)) from None
         plant_s = time.perf_counter() - t0
-        violations = find_violations(trajectory, measurement, self.torque_limit, margin=self.margin,
-                                     window=self.window)
+        violations = find_violations(trajectory, measurement, self.torque_limit, margin=self.margin, window=self.window)
         goes_on = fault is not None and fault.kind == "over-torque" and self.go_on_after_trip
         if goes_on:     # the trip's sample is a violation, even if its reading (noise, bias) is under the limit
             violations = Violations(violations.ratio, np.r_[violations.over[:-1], True], violations.segment)

@@ -85,6 +85,8 @@ def _page(summary: dict, has_motion: bool, missing: str | None = None) -> str:
              ("seed", str(summary.get("seed"))), ("created", str(summary.get("created", "–")))]
     if boundary_text(summary):
         facts.insert(6, ("boundary ṡ(0), ṡ(1)", boundary_text(summary)))
+        # A grid path runs from rest to rest: step 1 was the continuous solve (topto.method).
+        facts[4] = ("learner", f"{summary['learner']} (not run: step 1 solved between the boundary velocities)")
     lines = [f"<h1>topto run — {html.escape(title)}</h1>",
              _table(["", ""], [[_cell(k), _cell(v)] for k, v in facts])]
     outcome = [["step 1: trajectory time T", f"{s1['T']:.4f} s"],

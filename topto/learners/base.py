@@ -94,17 +94,18 @@ class LearnResult:
                                 f"{problem.boundary[1]:g} /s")
         return law
 
-    def jerk_limited(self, problem: PhaseProblem, path, jerk, constraints=None) -> "LearnResult":
+    def jerk_limited(self, problem: PhaseProblem, path, jerk, constraints=None, hold: bool = False) -> "LearnResult":
         """This result run averaged over the shortest window (and slowed as little as needed) that
         keeps its law within the per-joint ``jerk`` limits [rad/s³] and ``constraints``' rows
         (:func:`~topto.core.jerk.jerk_limited`); itself when it already is or ``jerk`` is None; its
-        time counts in ``learn_s``."""
+        time counts in ``learn_s``. A refined law, and a grid law with ``hold`` (no marking update
+        maps the samples to its columns), has its peaks of ṡ held where that shortens the window."""
         if self.window > 0.0 or jerk is None:
             return self
         t0 = time.perf_counter()
         plan = self.trajectory(problem, path)
-        # A grid law keeps its columns (a marking update maps the samples to them): no held peaks.
-        law = jerk_limited(plan, jerk, constraints, clip=self.refined_s is not None)
+        # A grid law keeps its columns where a marking update maps the samples to them: no held peaks.
+        law = jerk_limited(plan, jerk, constraints, clip=hold or self.refined_s is not None)
         assert law.plan is not None
         return dataclasses.replace(self, refined_s=law.plan.s, refined_sd=law.plan.sd, window=law.window,
                                    T=law.duration,
