@@ -1,7 +1,7 @@
 """Jerk limits on the plant: servo spikes, tracking error, runs and T, with and without (issue 19).
 
-Three cases on MuJoCo with the ``default`` mismatch, as the headline job runs them: the paper's
-cosine (``topto plan --plant mujoco --path cosine``), the joint-space pick-and-place of
+Four cases on MuJoCo with the ``default`` mismatch, as the headline job runs them: the paper's
+cosine (``topto plan --plant mujoco --path cosine``) and line, the joint-space pick-and-place of
 ``examples/paths/topto6_pick_place.csv`` and the three-move program ``examples/programs/pick_place``
 (whose junction velocities it prints). Each is planned twice with the same seed, without a
 jerk limit and with ``--jerk-limit`` = ``--level`` × each joint's acceleration limit per second
@@ -18,7 +18,7 @@ Per plan it prints:
 - the largest tracking error of the final run [mrad];
 - the largest jerk ratio ``|Δq̈ / Δt| / J`` over every sample sent to the plant (from rest).
 
-    python benchmarks/bench_jerk.py [--cases cosine,pick,program] [--level 100] [--seed 0] [--json FILE]
+    python benchmarks/bench_jerk.py [--cases cosine,line,pick,program] [--level 100] [--seed 0] [--json FILE]
 """
 
 from __future__ import annotations
@@ -33,7 +33,8 @@ import time
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-CASES = {"cosine": "cosine", "pick": os.path.join(HERE, "..", "examples", "paths", "topto6_pick_place.csv"),
+CASES = {"cosine": "cosine", "line": "line",
+         "pick": os.path.join(HERE, "..", "examples", "paths", "topto6_pick_place.csv"),
          "program": os.path.join(HERE, "..", "examples", "programs", "pick_place")}
 
 
@@ -165,7 +166,7 @@ def _print(records: list[dict]) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--cases", default="cosine,pick,program")
+    parser.add_argument("--cases", default="cosine,line,pick,program")
     parser.add_argument("--level", type=float, default=100.0,
                         help="jerk limit of each joint as a multiple of its acceleration limit [1/s]")
     parser.add_argument("--seed", type=int, default=0)
