@@ -37,7 +37,7 @@ from topto.core.checks import check_number
 from topto.core.errors import ConfigError, LearningError, ToptoError, first_line, one_line, read_text
 from topto.core.files import atomic_write_bytes, csv_text
 from topto.core.jerk import jerk_of
-from topto.core.problem import available_memory
+from topto.core.problem import available_memory, boundary_velocities
 from topto.core.safety import MAX_SAMPLES, SafetyError, check_sample_count
 from topto.core.trajectory import Trajectory, TrajectorySample
 from topto.runs.checkpoint import STEP1_FILE, committed_folders, read_checkpoint
@@ -288,11 +288,9 @@ def time_law(file: str, summary: dict, path, where: str) -> Trajectory:
             raise ValueError("an averaged time law without its refined law")
         learned = LearnResult(str(result.get("learner", "")), index, float(result.get("T", 0.0)),
                               str(result.get("status", "")), **refined, window=float(window))
-        boundary = summary.get("boundary_velocity", [0.0, 0.0])     # (a run from before they were recorded)
-        if not (isinstance(boundary, list) and len(boundary) == 2 and all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) and 0.0 <= v < np.inf for v in boundary)):
-            raise ValueError("its summary's boundary_velocity is not two numbers ≥ 0")
-        return learned.trajectory(SimpleNamespace(grid=grid, boundary=tuple(map(float, boundary))), path)
+        # (a run from before they were recorded has none: from rest to rest)
+        boundary = boundary_velocities(summary.get("boundary_velocity", [0.0, 0.0]))
+        return learned.trajectory(SimpleNamespace(grid=grid, boundary=boundary), path)
     except (KeyError, TypeError, ValueError, LearningError) as exc:
         raise ConfigError(f"{file} holds no time law of this run ({first_line(exc)}); the run directory was edited"
                           ) from None

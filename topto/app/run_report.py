@@ -14,6 +14,7 @@ from topto.app.figures import FIGURES, draw_figures, read_run_summary
 from topto.app.motion_page import MOTION_PAGE, write_motion_page
 from topto.core.errors import ToptoError, first_line
 from topto.core.files import atomic_write_bytes
+from topto.core.problem import boundary_velocities
 
 __all__ = ["REPORT_PAGE", "write_report"]
 
@@ -62,11 +63,11 @@ def _cell(value, spec: str = "", over: bool = False) -> str:
 
 def boundary_text(summary: dict) -> str | None:
     """``"0.5, 0.4 1/s"``: the run's boundary velocities ṡ(0), ṡ(1) if it had any (None: from rest to rest)."""
-    boundary = summary.get("boundary_velocity")
-    if not (isinstance(boundary, list) and len(boundary) == 2
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in boundary) and any(boundary)):
+    try:
+        start, end = boundary_velocities(summary.get("boundary_velocity"))
+    except ValueError:                 # none recorded (an older run) or a damaged summary: not shown
         return None
-    return f"{boundary[0]:g}, {boundary[1]:g} 1/s"
+    return f"{start:g}, {end:g} 1/s" if start > 0.0 or end > 0.0 else None
 
 
 def _table(header: list[str], rows: list[list[str]]) -> str:
@@ -83,8 +84,9 @@ def _page(summary: dict, has_motion: bool, missing: str | None = None) -> str:
              ("mismatch profile", (summary.get("mismatch") or {}).get("name") or "–"),
              ("learner", summary["learner"]), ("grid", "x".join(map(str, summary["grid"]))),
              ("seed", str(summary.get("seed"))), ("created", str(summary.get("created", "–")))]
-    if boundary_text(summary):
-        facts.insert(6, ("boundary ṡ(0), ṡ(1)", boundary_text(summary)))
+    boundary = boundary_text(summary)
+    if boundary:
+        facts.insert(6, ("boundary ṡ(0), ṡ(1)", boundary))
         # A grid path runs from rest to rest: step 1 was the continuous solve (topto.method).
         facts[4] = ("learner", f"{summary['learner']} (not run: step 1 solved between the boundary velocities)")
     lines = [f"<h1>topto run — {html.escape(title)}</h1>",

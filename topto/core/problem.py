@@ -8,12 +8,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from topto.core.arrays import frozen_array
+from topto.core.checks import is_number
 from topto.core.constraints import ActionTable, ConstraintSet
 from topto.core.errors import ConfigError, GridTooLargeError
 from topto.core.grid import PhaseGrid
 
 __all__ = ["PhaseProblem", "build_problem", "available_memory", "check_grid_fits",
-           "parse_grid", "problem_on"]
+           "parse_grid", "problem_on", "boundary_velocities"]
 
 #: Bytes per grid state of the tables built before the action count is known
 #: (action ranges, offsets, masks, value function).
@@ -55,10 +56,7 @@ class PhaseProblem:
         object.__setattr__(self, "marked", frozen_array(self.marked, "marked", shape=shape, dtype=bool))
         if self.actions.lo.shape != (shape[0] - 1, shape[1]):
             raise ValueError("action table does not match the grid")
-        start, end = (float(v) for v in self.boundary)
-        if not (start >= 0.0 and end >= 0.0 and np.isfinite(start) and np.isfinite(end)):
-            raise ValueError(f"boundary velocities must be finite and >= 0, got {self.boundary}")
-        object.__setattr__(self, "boundary", (start, end))
+        object.__setattr__(self, "boundary", boundary_velocities(self.boundary))
 
     @property
     def moving_ends(self) -> bool:
@@ -85,6 +83,19 @@ class PhaseProblem:
     def action_count(self) -> int:
         """Number of (state, action) pairs in the ranges (Q-table entries)."""
         return int(np.maximum(self.actions.hi.astype(np.int64) - self.actions.lo + 1, 0).sum())
+
+
+def boundary_velocities(value) -> tuple[float, float]:
+    """``(ṡ at s = 0, ṡ at s = 1)`` [1/s] as two floats, from any pair of finite real numbers ≥ 0
+    (never bools): a problem's, a solve's or a run directory's (:attr:`PhaseProblem.boundary`).
+
+    Raises:
+        ValueError: ``value`` is not such a pair.
+    """
+    pair = tuple(value) if isinstance(value, (list, tuple, np.ndarray)) else ()
+    if len(pair) != 2 or not all(is_number(v) and v >= 0.0 for v in pair):
+        raise ValueError(f"boundary velocities must be two numbers, finite and >= 0, got {value!r}")
+    return float(pair[0]), float(pair[1])
 
 
 def parse_grid(text: str) -> tuple[int, int]:

@@ -52,6 +52,7 @@ from topto.core.jerk import (
 )
 from topto.core.jit import njit
 from topto.core.path import Path
+from topto.core.problem import boundary_velocities
 from topto.core.trajectory import Trajectory
 
 __all__ = ["time_optimal", "smoothed", "POINTS", "CHECK_FRACTIONS", "TIGHTENINGS", "row_excess", "kinematic_excess",
@@ -273,9 +274,7 @@ def time_optimal(constraints: ConstraintSet, path: Path, points: int = POINTS, s
         InfeasiblePath: the rows cannot keep the start velocity or reach the end one.
         ValueError: a moving boundary with ``smooth`` or ``jerk``, or a boundary velocity < 0.
     """
-    start, end = (float(v) for v in boundary)
-    if not (start >= 0.0 and end >= 0.0 and np.isfinite(start) and np.isfinite(end)):
-        raise ValueError(f"boundary velocities must be finite and >= 0, got {start:g} and {end:g}")
+    start, end = boundary_velocities(boundary)
     moving = start > 0.0 or end > 0.0
     if moving and (smooth > 0.0 or jerk is not None):
         raise ValueError("a law averaged in time (smoothing, jerk limits) starts and ends at rest: it takes no "

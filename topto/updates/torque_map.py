@@ -47,7 +47,7 @@ from topto.core.checks import check_number
 from topto.core.constraints import LIMIT_MARGIN, KinematicConstraints, LinearRows
 from topto.core.errors import ConfigError, InfeasiblePath, LearningError
 from topto.core.jerk import JERK_MARGIN, ROW_PERIOD, AveragedLaw, jerk_limited, jerk_ratio, row_ratios, verified
-from topto.core.problem import PhaseProblem
+from topto.core.problem import PhaseProblem, boundary_velocities
 from topto.core.topp import TIGHTENINGS, time_optimal
 from topto.core.trajectory import Trajectory
 from topto.robots.robot import path_torque_terms
@@ -124,7 +124,7 @@ class TorqueMapConstraints(KinematicConstraints):
         self.plan: Trajectory | None = None
         self.smooth = float(smooth)
         self.jerk = None if jerk is None else np.asarray(jerk, dtype=float)
-        self.boundary = (float(boundary[0]), float(boundary[1]))
+        self.boundary = boundary_velocities(boundary)
 
     def time_law(self, path) -> Trajectory:
         """The time law to run on these rows: the update's plan, or the continuous solve smoothed."""
