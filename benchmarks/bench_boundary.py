@@ -1,6 +1,6 @@
 """Boundary velocities on the plant: runs, overload and T of laws that start and end moving (issue 19).
 
-Each case runs on MuJoCo with the ``default`` mismatch, as the headline job does (the paper's
+Each case runs on MuJoCo with the ``default`` mismatch (``--mismatch``: another), as the headline job does (the paper's
 cosine and the joint-space pick-and-place of ``examples/paths/topto6_pick_place.csv``), planned
 with ``--start-velocity`` and ``--end-velocity`` set to each ``--fractions`` of the most the
 kinematic limits allow at that end (the maximum-velocity curve at s = 0 and s = 1), the same
@@ -12,7 +12,7 @@ included) and in all (the loop goes on while the update expects a faster law), t
 largest tracking error of the final run over its first 20 ms and over the whole run [mrad]
 (the simulated servo starts the arm at the first state, velocity included).
 
-    python benchmarks/bench_boundary.py [--cases cosine,pick] [--fractions 0,0.5,0.9] [--seed 0]
+    python benchmarks/bench_boundary.py [--cases cosine,pick] [--fractions 0,0.5,0.9] [--seed 0] [--mismatch default]
 """
 
 from __future__ import annotations
@@ -56,14 +56,14 @@ def _start_error(folder: str, dof: int, within: float = 0.02) -> float:
     return worst
 
 
-def run(case: str, start: float, end: float, seed: int) -> dict:
+def run(case: str, start: float, end: float, seed: int, mismatch: str = "default") -> dict:
     from topto.app.options import PlanConfig
     from topto.app.plan import plan
     from topto.core.errors import ToptoError
 
     out = os.path.join(tempfile.mkdtemp(prefix="bench-boundary-"), "run")
     config = PlanConfig(path=CASES[case], plant="mujoco", seed=seed, out=out, start_velocity=start,
-                        end_velocity=end)
+                        end_velocity=end, mismatch=mismatch)
     t0 = time.perf_counter()
     try:
         summary = plan(config).summary
@@ -90,12 +90,13 @@ def main() -> None:
     parser.add_argument("--fractions", default="0,0.5,0.9",
                         help="boundary velocities as fractions of the most the limits allow at each end")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--mismatch", default="default", help="the plant's mismatch profile (payload, friction, …)")
     args = parser.parse_args()
     records = []
     for case in args.cases.split(","):
         top = end_speeds(case)
         for fraction in (float(f) for f in args.fractions.split(",")):
-            r = run(case, fraction * top[0], fraction * top[1], args.seed)
+            r = run(case, fraction * top[0], fraction * top[1], args.seed, args.mismatch)
             records.append({**r, "fraction": fraction})
             print(f"# {case} at {fraction:g} of the ends' most: {r['status']} after {r['runs']} runs, "
                   f"{r['wall_s']:.0f} s", flush=True)
